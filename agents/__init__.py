@@ -1,0 +1,1 @@
+"""Learned controllers for formation-env."""

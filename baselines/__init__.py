@@ -1,0 +1,1 @@
+"""Analytic controllers for formation-env."""

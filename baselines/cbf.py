@@ -1,0 +1,216 @@
+"""Control-barrier-function safety filter over the paper's attractive law.
+
+The modern reference a roboticist would pick for inter-robot collision avoidance: the
+barrier certificates of Wang, Ames and Egerstedt, "Safety Barrier Certificates for
+Collisions-Free Multirobot Systems" (IEEE T-RO 33(3), 2017), as used by the Robotarium's
+``create_single_integrator_barrier_certificate``, applied to the front points of the
+unicycles (eq. (21) of the paper makes them single integrators, ``alpha_i' = u_i``).
+
+- Nominal input: the attractive node of Sec. 3, ``k phi_i``, normalised as in Sec. 5
+  (:func:`baselines.geometry.normalise`), so it is the vector field without repulsion.
+- Barrier per pair: ``h_ij = ||alpha_i - alpha_j||^2 - d^2 >= 0``; the pair's condition
+  ``h_ij' >= -gamma h_ij`` is split evenly (decentralised, each robot takes half):
+  ``-2 (alpha_i - alpha_j)^T u_i <= (gamma / 2) h_ij``.
+- Robot ``i`` solves ``min ||u_i - u_nom||^2`` subject to its constraints
+  (:func:`cbf_filter`). In the plane the minimiser has at most two active constraints; a
+  closed form covers no or one active constraint (exact, vectorised), the remaining robots
+  go to the DAQP active-set solver (Arnstrom, Bemporad and Axehill, IEEE TAC 2022).
+
+Because ``u = 0`` satisfies every constraint while the robots are outside each other's
+circles, the feasible set contains the origin and the filter never lengthens the nominal
+input: the output keeps ``||u|| <= mu``. Inside a circle (``h < 0``, possible only after a
+violation) constraints may conflict; then the right-hand sides are clipped at zero
+("do not get any closer"), which is always feasible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from baselines.geometry import normalise, separations
+
+__all__ = ["CBFParams", "cbf_control", "cbf_constraints", "cbf_filter", "project_qp"]
+
+_FEAS_TOL = 1e-12
+
+
+@dataclass(frozen=True)
+class CBFParams:
+    """Gains of the barrier-certificate filter. Nominal: the Exp. gains of the paper."""
+
+    k: float = 0.2
+    """[1/s] k: gain of the nominal attractive node ``k phi_i``."""
+    gamma: float = 2.0
+    """[1/s] gamma: class-K gain, pair barrier kept by ``h' >= -gamma h``."""
+    mu: float = 0.1
+    """[m/s] mu: speed of the nominal's Sec. 5 normalisation."""
+    eps_n: float = 1e-4
+    """[m^2/s^2] eps_n: regulariser of the nominal's normalisation."""
+    d: float | None = None
+    """[m] d: safety radius of the barriers; None takes the task's ``d``."""
+    margin: float = 0.0
+    """[m] margin: added to the safety radius, absorbs sampling (0 keeps the paper's d)."""
+
+    def __post_init__(self) -> None:
+        for name in ("k", "gamma", "mu"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.eps_n >= 0.0:
+            raise ValueError(f"eps_n must be >= 0, got {self.eps_n!r}")
+        if not self.margin >= 0.0:
+            raise ValueError(f"margin must be >= 0, got {self.margin!r}")
+        if self.d is not None and not self.d > 0.0:
+            raise ValueError(f"d must be > 0 or None (the task's d), got {self.d!r}")
+
+
+def cbf_constraints(
+    relative_positions: ArrayLike,
+    desired_relative_positions: ArrayLike,
+    d: float,
+    gamma: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Half-plane constraints ``a_j^T u_i <= b_j`` of robot ``i``, one per other robot.
+
+    Args:
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i``.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij`` (coincidence fallback).
+        d: [m] safety radius.
+        gamma: [1/s] class-K gain.
+
+    Returns:
+        ``(a, b)``: ``a`` ``(..., m, 2)`` [m] is ``-2 (alpha_i - alpha_j)`` and ``b``
+        ``(..., m)`` [m^2/s] is ``(gamma / 2) (||alpha_i - alpha_j||^2 - d^2)``.
+    """
+    e, r2 = separations(relative_positions, desired_relative_positions, d)
+    return -2.0 * e, 0.5 * gamma * (r2 - d * d)
+
+
+def project_qp(
+    u_nom: ArrayLike, a: ArrayLike, b: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Solve ``min ||u - u_nom||^2 s.t. a_j^T u <= b_j`` for a batch of planar problems.
+
+    Exact closed form when at most one constraint is active (the usual case), DAQP for the
+    rest. A problem whose constraints conflict is solved again with ``b`` clipped at zero
+    (``u = 0`` is then feasible).
+
+    Args:
+        u_nom: ``(..., 2)`` nominal inputs.
+        a: ``(..., m, 2)`` constraint normals (nonzero).
+        b: ``(..., m)`` bounds.
+
+    Returns:
+        ``(u, how)``: ``u`` ``(..., 2)`` the minimisers; ``how`` ``(...)`` records the path:
+        0 nominal kept, 1 one active constraint (closed form), 2 DAQP, 3 DAQP with clipped
+        bounds.
+    """
+    u_nom = np.asarray(u_nom, np.float64)
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    lead = u_nom.shape[:-1]
+    m = a.shape[-2]
+    u0 = u_nom.reshape(-1, 2)
+    a = np.broadcast_to(a, lead + (m, 2)).reshape(-1, m, 2)
+    b = np.broadcast_to(b, lead + (m,)).reshape(-1, m)
+    u = u0.copy()
+    how = np.zeros(u0.shape[0], np.int64)
+    if m == 0:
+        return u.reshape(lead + (2,)), how.reshape(lead)
+    scale = 1.0 + np.abs(b)
+    slack = np.einsum("pmk,pk->pm", a, u0) - b
+    todo = np.nonzero(np.any(slack > _FEAS_TOL * scale, axis=-1))[0]
+    if todo.size:
+        at, bt, st, ut = a[todo], b[todo], slack[todo], u0[todo]
+        # Candidate j: projection of u_nom onto the boundary of violated constraint j.
+        step = np.where(st > 0.0, st, 0.0) / np.einsum("pmk,pmk->pm", at, at)
+        cand = ut[:, None, :] - step[..., None] * at  # (p, m, 2)
+        cand_slack = np.einsum("pik,pjk->pij", cand, at) - bt[:, None, :]
+        feasible = np.all(cand_slack <= _FEAS_TOL * scale[todo][:, None, :], axis=-1)
+        feasible &= st > 0.0
+        # Among feasible one-constraint projections the nearest is the QP's minimiser.
+        dist = np.where(feasible, step * step * np.einsum("pmk,pmk->pm", at, at), np.inf)
+        best = np.argmin(dist, axis=-1)
+        ok = np.isfinite(dist[np.arange(todo.size), best])
+        u[todo[ok]] = cand[np.nonzero(ok)[0], best[ok]]
+        how[todo[ok]] = 1
+        for p in todo[~ok]:
+            u[p], how[p] = _daqp(u0[p], a[p], b[p])
+    return u.reshape(lead + (2,)), how.reshape(lead)
+
+
+def _daqp(
+    u_nom: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], int]:
+    import daqp  # imported lazily: only robots with two active constraints need it
+
+    h = np.eye(2)
+    lower = np.full(b.shape, -1e30)
+    sense = np.zeros(b.shape, np.int32)
+    # DAQP needs writable C-contiguous buffers (the batch arrays may be broadcast views).
+    a = np.array(a, np.float64, order="C")
+    b = np.array(b, np.float64)
+    f = -np.array(u_nom, np.float64)
+    x, _, flag, _ = daqp.solve(h, f, a, b, lower, sense)
+    if flag == 1:
+        return np.asarray(x, np.float64), 2
+    x, _, flag, _ = daqp.solve(h, f, a, np.maximum(b, 0.0), lower, sense)
+    if flag == 1:
+        return np.asarray(x, np.float64), 3
+    return np.zeros(2), 3
+
+
+def cbf_filter(
+    u_nom: ArrayLike,
+    relative_positions: ArrayLike,
+    desired_relative_positions: ArrayLike,
+    d: float,
+    gamma: float,
+) -> NDArray[np.float64]:
+    """Minimally modify ``u_nom`` so every pair barrier ``h_ij >= 0`` is kept.
+
+    Args:
+        u_nom: ``(..., 2)`` [m/s] nominal front-point velocity.
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` of every other robot.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
+        d: [m] safety radius.
+        gamma: [1/s] class-K gain.
+
+    Returns:
+        ``(..., 2)`` [m/s] the filtered velocity.
+    """
+    a, b = cbf_constraints(relative_positions, desired_relative_positions, d, gamma)
+    return project_qp(u_nom, a, b)[0]
+
+
+def cbf_control(
+    formation_error: ArrayLike,
+    relative_positions: ArrayLike,
+    desired_relative_positions: ArrayLike,
+    params: CBFParams,
+    d: float,
+) -> NDArray[np.float64]:
+    """Filtered front-point velocity: normalised ``k phi_i`` through the barrier QP.
+
+    Args:
+        formation_error: ``(..., 2)`` [m] ``phi_i``.
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i``.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
+        params: gains.
+        d: [m] safety radius before ``params.margin`` is added.
+
+    Returns:
+        ``(..., 2)`` [m/s] velocity with ``||u|| <= mu``.
+    """
+    u_nom = normalise(
+        params.k * np.asarray(formation_error, np.float64), params.mu, params.eps_n
+    )
+    return cbf_filter(
+        u_nom,
+        relative_positions,
+        desired_relative_positions,
+        d + params.margin,
+        params.gamma,
+    )

@@ -1,0 +1,87 @@
+"""Shared geometry of the analytic laws: pair separations and the Sec. 5 normalisation.
+
+Every law in :mod:`baselines` works on the *front points* ``alpha_i`` of eq. (20) of
+Hernandez-Martinez and Aranda-Bricaire, "Collision Avoidance in Formation Control using
+Discontinuous Vector Fields" (IFAC, 2012), or on the positions ``z_i`` of the point robots
+of eq. (1): the dynamics (21) under ``[v, w] = A^-1(th) u`` is ``alpha_i' = u_i``, so the
+same array functions serve both. Arrays are batch-first: any leading axes, then the robot's
+other robots ``(m, 2)``, then the plane.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["COINCIDENT_FRACTION", "normalise", "separations"]
+
+COINCIDENT_FRACTION = 1e-6
+"""[-] Pairs closer than this fraction of the repulsion radius count as coincident."""
+
+
+def separations(
+    relative_positions: ArrayLike,
+    desired_relative_positions: ArrayLike,
+    radius: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Vectors ``alpha_i - alpha_j`` and squared distances, finite for coincident robots.
+
+    When two front points coincide, ``alpha_i - alpha_j`` has no direction, yet every law
+    divides by its length. Such a pair (closer than ``COINCIDENT_FRACTION * radius``) is
+    replaced by a vector of that floor length pointing along ``-c_ij``, the *desired*
+    ``alpha_i - alpha_j``. Because ``c_ji = -c_ij``, the two robots of the pair pick
+    opposite directions and separate, deterministically and without any randomness. If the
+    desired vector is zero too (two robots sharing a slot), the world x axis is used.
+
+    Args:
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` for the other robots.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``, desired ``alpha_j - alpha_i``.
+        radius: [m] the law's repulsion (or safety) radius; sets the coincidence floor.
+
+    Returns:
+        ``(e, r2)``: ``e`` ``(..., m, 2)`` [m] is ``alpha_i - alpha_j`` (floored), ``r2``
+        ``(..., m)`` [m^2] its squared length.
+    """
+    e = -np.asarray(relative_positions, dtype=np.float64)
+    r2 = np.einsum("...k,...k->...", e, e)
+    floor = COINCIDENT_FRACTION * float(radius)
+    coincident = r2 < floor * floor
+    if np.any(coincident):
+        fallback = -np.asarray(desired_relative_positions, dtype=np.float64)
+        fallback = np.broadcast_to(fallback, e.shape).copy()
+        norm = np.sqrt(np.einsum("...k,...k->...", fallback, fallback))
+        degenerate = norm <= 0.0
+        fallback[degenerate] = (1.0, 0.0)
+        norm[degenerate] = 1.0
+        fallback *= (floor / norm)[..., None]
+        e = np.where(coincident[..., None], fallback, e)
+        r2 = np.where(coincident, floor * floor, r2)
+    return e, r2
+
+
+def normalise(field: ArrayLike, mu: float, eps_n: float) -> NDArray[np.float64]:
+    """Sec. 5 normalisation ``mu F / sqrt(||F||^2 + eps_n)`` of a velocity field.
+
+    The paper normalises before ``A^-1(th)``; since ``A^-1`` is linear, normalising the
+    front-point velocity is the same. The result has length below ``mu``, so the env's
+    ``u_max = mu`` never clips it.
+
+    Args:
+        field: ``(..., 2)`` [m/s] composite field ``F_i``.
+        mu: [m/s] mu, the speed reached for large ``||F||``.
+        eps_n: [m^2/s^2] eps_n, regulariser; below ``sqrt(eps_n)`` the law is linear in F.
+
+    Returns:
+        ``(..., 2)`` [m/s] normalised front-point velocity.
+    """
+    f = np.asarray(field, dtype=np.float64)
+    norm2 = np.einsum("...k,...k->...", f, f)
+    with np.errstate(over="ignore", invalid="ignore"):
+        scale = mu / np.sqrt(norm2 + eps_n)
+    out = f * scale[..., None]
+    # A huge field (coincident robots) overflows ||F||^2; its direction is still exact.
+    bad = ~np.isfinite(norm2)
+    if np.any(bad):
+        big = f[bad] / np.max(np.abs(f[bad]), axis=-1, keepdims=True)
+        out[bad] = mu * big / np.linalg.norm(big, axis=-1, keepdims=True)
+    return out

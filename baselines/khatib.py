@@ -1,0 +1,191 @@
+"""Artificial potential fields with Khatib's repulsive potential, eqs. (3)-(8) of the paper.
+
+Hernandez-Martinez, E. G. and Aranda-Bricaire, E., "Collision Avoidance in Formation
+Control using Discontinuous Vector Fields", IFAC Proceedings Volumes 45(22), 2012, Sec. 2;
+the repulsive potential is Khatib's (Khatib 1986, via Rimon and Koditschek 1992).
+
+Robot ``i`` descends its own potential (decentralised, eq. (5)):
+
+- attraction, eq. (3): ``gamma_i = ||alpha_i - alpha_i^*||^2``; this module uses
+  ``(k / 2) gamma_i`` so the attractive velocity is ``k phi_i``, the same node the vector
+  field uses (and the ``-k (p - h_21)`` of eq. (8));
+- repulsion, eq. (6): ``psi_ij = eta (1 / r_ij^2 - 1 / d^2)^2`` for ``r_ij <= d``;
+- ``variant="gradient"`` (default): the true negative gradient of (6),
+  ``-grad_i psi_ij = 4 eta (1 / r^2 - 1 / d^2) (alpha_i - alpha_j) / r^4``;
+- ``variant="printed"``: the term as printed in eq. (8),
+  ``eta (1 / r^2 - 1 / d^2)^2 (alpha_i - alpha_j) / r^4``, which is *not* the gradient of
+  (6) (the bracket is squared and the factor 4 is missing);
+- the Sec. 5 normalisation ``mu F / sqrt(||F||^2 + eps_n)`` so speeds compare with the
+  vector field.
+
+Gain scaling. ``eta`` has units (m^6/s for the gradient, m^8/s for the printed term) and the
+paper's ``eta = 1000`` belongs to Fig. 1, where ``d = ||c_21|| = 3 sqrt(2) m`` and
+``k = 1 1/s``. Scaling lengths by ``L`` multiplies the attraction by ``L`` and the repulsion
+by ``L^-5`` (``L^-7`` printed), so the field keeps its shape in units of ``d`` when
+``eta_phys = eta (k / 1 s^-1) (d / 3 sqrt(2) m)^p`` with ``p = 6`` (``8`` printed). With
+``scale_to_task=True`` (default) ``eta`` is read at the paper's scale and rescaled this way
+(:func:`physical_eta`): ``eta = 1000`` on a ``d = 0.198 m`` task draws Fig. 1 shrunk.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from baselines.geometry import normalise, separations
+
+__all__ = [
+    "REFERENCE_D",
+    "REFERENCE_K",
+    "KhatibParams",
+    "khatib_control",
+    "khatib_field",
+    "khatib_repulsion",
+    "physical_eta",
+]
+
+REFERENCE_D = 3.0 * math.sqrt(2.0)
+"""[m] ``d = ||c_21||`` of the paper's Fig. 1 (``c_21 = [-3, -3]``)."""
+REFERENCE_K = 1.0
+"""[1/s] ``k`` of the paper's Fig. 1."""
+
+_EXPONENT = {"gradient": 6, "printed": 8}
+
+
+@dataclass(frozen=True)
+class KhatibParams:
+    """Gains of the potential-field law, eqs. (3)-(8). Defaults: the paper's Fig. 1 eta."""
+
+    k: float = 0.2
+    """[1/s] k: attractive gain (velocity ``k phi_i``), the vector field's Exp. gain."""
+    eta: float = 1000.0
+    """[-] eta: repulsive gain of eq. (6) at the paper's Fig. 1 scale (see module doc)."""
+    variant: Literal["gradient", "printed"] = "gradient"
+    """[-] "gradient": the true gradient of (6); "printed": the term printed in eq. (8)."""
+    scale_to_task: bool = True
+    """[-] rescale eta from Fig. 1 to the task's d and k; False: eta is physical."""
+    mu: float = 0.1
+    """[m/s] mu: speed of the Sec. 5 normalisation."""
+    eps_n: float = 1e-4
+    """[m^2/s^2] eps_n: regulariser of the Sec. 5 normalisation."""
+    d: float | None = None
+    """[m] d: radius of the repulsive potential; None takes the task's ``d``."""
+
+    def __post_init__(self) -> None:
+        for name in ("k", "eta", "mu"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if self.variant not in _EXPONENT:
+            raise ValueError(
+                f"variant must be one of {sorted(_EXPONENT)}, got {self.variant!r}"
+            )
+        if not self.eps_n >= 0.0:
+            raise ValueError(f"eps_n must be >= 0, got {self.eps_n!r}")
+        if self.d is not None and not self.d > 0.0:
+            raise ValueError(f"d must be > 0 or None (the task's d), got {self.d!r}")
+
+
+def physical_eta(params: KhatibParams, d: float) -> float:
+    """Gain of eq. (6) in physical units for a repulsion radius ``d``.
+
+    Args:
+        params: gains; ``params.eta`` is rescaled when ``params.scale_to_task``.
+        d: [m] repulsion radius of the task.
+
+    Returns:
+        ``eta`` [m^6/s] (gradient) or [m^8/s] (printed).
+    """
+    if not params.scale_to_task:
+        return float(params.eta)
+    p = _EXPONENT[params.variant]
+    return float(params.eta * (params.k / REFERENCE_K) * (d / REFERENCE_D) ** p)
+
+
+def khatib_repulsion(
+    relative_positions: ArrayLike,
+    desired_relative_positions: ArrayLike,
+    d: float,
+    eta: float,
+    variant: str = "gradient",
+) -> NDArray[np.float64]:
+    """Sum of the repulsive velocities over every robot closer than ``d``, eqs. (6), (8).
+
+    Args:
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i``.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij`` (coincidence fallback).
+        d: [m] radius of the repulsive potential.
+        eta: physical gain, see :func:`physical_eta`.
+        variant: "gradient" or "printed".
+
+    Returns:
+        ``(..., 2)`` [m/s] the repulsive velocity.
+    """
+    e, r2 = separations(relative_positions, desired_relative_positions, d)
+    bracket = 1.0 / r2 - 1.0 / (d * d)
+    if variant == "gradient":
+        scale = 4.0 * eta * bracket / (r2 * r2)
+    elif variant == "printed":
+        scale = eta * bracket * bracket / (r2 * r2)
+    else:
+        raise ValueError(f"variant must be 'gradient' or 'printed', got {variant!r}")
+    # Eq. (6) is defined piecewise with psi = 0 for r > d; r = d is the C^1 seam.
+    scale = np.where(r2 <= d * d, scale, 0.0)
+    return np.einsum("...m,...mk->...k", scale, e)
+
+
+def khatib_field(
+    formation_error: ArrayLike,
+    relative_positions: ArrayLike,
+    desired_relative_positions: ArrayLike,
+    params: KhatibParams,
+    d: float,
+) -> NDArray[np.float64]:
+    """Composite field ``k phi_i - sum_j grad_i psi_ij`` of eq. (5), before normalisation.
+
+    Args:
+        formation_error: ``(..., 2)`` [m] ``phi_i``.
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i``.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
+        params: gains.
+        d: [m] repulsion radius.
+
+    Returns:
+        ``(..., 2)`` [m/s] the field.
+    """
+    rep = khatib_repulsion(
+        relative_positions,
+        desired_relative_positions,
+        d,
+        physical_eta(params, d),
+        params.variant,
+    )
+    return params.k * np.asarray(formation_error, np.float64) + rep
+
+
+def khatib_control(
+    formation_error: ArrayLike,
+    relative_positions: ArrayLike,
+    desired_relative_positions: ArrayLike,
+    params: KhatibParams,
+    d: float,
+) -> NDArray[np.float64]:
+    """Normalised front-point velocity of the potential-field law.
+
+    Args:
+        formation_error: ``(..., 2)`` [m] ``phi_i``.
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i``.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
+        params: gains.
+        d: [m] repulsion radius.
+
+    Returns:
+        ``(..., 2)`` [m/s] ``mu F / sqrt(||F||^2 + eps_n)``.
+    """
+    f = khatib_field(
+        formation_error, relative_positions, desired_relative_positions, params, d
+    )
+    return normalise(f, params.mu, params.eps_n)

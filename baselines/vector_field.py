@@ -1,0 +1,187 @@
+"""The paper's vector-field law: attractive stable node plus a scaled unstable focus.
+
+Hernandez-Martinez, E. G. and Aranda-Bricaire, E., "Collision Avoidance in Formation
+Control using Discontinuous Vector Fields", IFAC Proceedings Volumes 45(22), 2012.
+
+Equations, generalised from two robots to ``n`` robots with a formation graph (the paper's
+stated future work: attraction sums over graph neighbours, repulsion over every robot closer
+than the repulsion radius ``d``):
+
+- attraction, Sec. 3: ``phi_i = sum_{j in N_i} ((alpha_j - alpha_i) - c_ij)``, the stable
+  node at the robot's slot (:func:`attractive_field`);
+- repulsion, eq. (9) with Prop. 2's ``V``: ``beta_i = sum_j delta_ij V_ij R (alpha_i -
+  alpha_j)``, ``V_ij = d^2 / r_ij^2 - 1 + epsilon``, ``delta_ij = [r_ij < d]``,
+  ``R = [[1, -1], [1, 1]]`` a counter-clockwise unstable focus (:func:`repulsive_field`);
+- the composite field, eq. (10): ``F_i = k phi_i + eta beta_i`` (:func:`composite_field`);
+- eq. (22) and Sec. 5: the front-point velocity ``mu F_i / sqrt(||F_i||^2 + eps_n)``
+  (:func:`vector_field_control`); the env applies ``A^-1(th_i)``.
+
+With ``epsilon = 0`` the field is continuous and has the saddle of eq. (14); with
+``epsilon > 0`` it jumps on ``r_ij = d`` and trajectories slide along that circle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from baselines.geometry import normalise, separations
+
+__all__ = [
+    "FOCUS",
+    "VectorFieldParams",
+    "attractive_field",
+    "composite_field",
+    "repulsion_scale",
+    "repulsive_field",
+    "vector_field_control",
+]
+
+FOCUS = np.array([[1.0, -1.0], [1.0, 1.0]])
+"""``R`` of eq. (9): ``sqrt(2)`` times a rotation by +45 degrees (counter-clockwise focus)."""
+
+
+@dataclass(frozen=True)
+class VectorFieldParams:
+    """Gains of the vector-field law, eqs. (9), (10), (22). Defaults: Exp. 2 of the paper."""
+
+    k: float = 0.2
+    """[1/s] k: gain of the attractive stable node ``phi_i``, eq. (10)."""
+    eta: float = 1.0
+    """[1/s] eta: gain of the repulsive focus ``beta_i``, eq. (10); Prop. 2 takes 1."""
+    epsilon: float = 6.0
+    """[-] epsilon: jump of ``V`` on the circle ``r = d`` (Prop. 2); 0 gives eq. (9)."""
+    mu: float = 0.1
+    """[m/s] mu: speed of the Sec. 5 normalisation ``mu F / sqrt(||F||^2 + eps_n)``."""
+    eps_n: float = 1e-4
+    """[m^2/s^2] eps_n: regulariser of the Sec. 5 normalisation (the paper's 0.0001)."""
+    d: float | None = None
+    """[m] d: repulsion radius (``delta = 1`` below it); None takes the task's ``d``."""
+
+    def __post_init__(self) -> None:
+        for name in ("k", "eta", "mu"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.epsilon >= 0.0:
+            raise ValueError(f"epsilon must be >= 0, got {self.epsilon!r}")
+        if not self.eps_n >= 0.0:
+            raise ValueError(f"eps_n must be >= 0, got {self.eps_n!r}")
+        if self.d is not None and not self.d > 0.0:
+            raise ValueError(f"d must be > 0 or None (the task's d), got {self.d!r}")
+
+
+def attractive_field(
+    relative_positions: ArrayLike,
+    desired_relative_positions: ArrayLike,
+    neighbour_mask: ArrayLike,
+) -> NDArray[np.float64]:
+    """Attractive node ``phi_i = sum_{j in N_i} ((alpha_j - alpha_i) - c_ij)`` (Sec. 3).
+
+    For two robots this is ``phi_1 = -(z_1 - z_1^*)`` with ``z_1^* = z_2 + c_21``, eq. (2).
+
+    Args:
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i``.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
+        neighbour_mask: ``(..., m)`` 1 for graph neighbours, 0 otherwise.
+
+    Returns:
+        ``(..., 2)`` [m] ``phi_i``.
+    """
+    err = np.asarray(relative_positions, np.float64) - np.asarray(
+        desired_relative_positions, np.float64
+    )
+    return np.einsum("...m,...mk->...k", np.asarray(neighbour_mask, np.float64), err)
+
+
+def repulsion_scale(r2: ArrayLike, d: float, epsilon: float) -> NDArray[np.float64]:
+    """``delta V`` of eqs. (4), (9) and Prop. 2: ``[r < d] (d^2 / r^2 - 1 + epsilon)``.
+
+    Args:
+        r2: ``(...)`` [m^2] squared distances ``||alpha_i - alpha_j||^2`` (positive).
+        d: [m] repulsion radius.
+        epsilon: [-] epsilon of Prop. 2.
+
+    Returns:
+        ``(...)`` [-] the scale of the focus, zero outside the circle.
+    """
+    r2 = np.asarray(r2, np.float64)
+    inside = r2 < d * d
+    with np.errstate(divide="ignore"):
+        v = d * d / r2 - 1.0 + epsilon
+    return np.where(inside, v, 0.0)
+
+
+def repulsive_field(
+    relative_positions: ArrayLike,
+    desired_relative_positions: ArrayLike,
+    d: float,
+    epsilon: float,
+) -> NDArray[np.float64]:
+    """Repulsive focus ``beta_i = sum_j delta_ij V_ij R (alpha_i - alpha_j)``, eq. (9).
+
+    Coincident robots are handled by :func:`baselines.geometry.separations`.
+
+    Args:
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` of every other robot.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij`` (coincidence fallback).
+        d: [m] repulsion radius.
+        epsilon: [-] epsilon of Prop. 2.
+
+    Returns:
+        ``(..., 2)`` [m] ``beta_i``.
+    """
+    e, r2 = separations(relative_positions, desired_relative_positions, d)
+    scale = repulsion_scale(r2, d, epsilon)
+    return np.einsum("...m,...mk->...k", scale, e @ FOCUS.T)
+
+
+def composite_field(
+    formation_error: ArrayLike,
+    relative_positions: ArrayLike,
+    desired_relative_positions: ArrayLike,
+    params: VectorFieldParams,
+    d: float,
+) -> NDArray[np.float64]:
+    """Composite field ``F_i = k phi_i + eta beta_i`` of eq. (10), before normalisation.
+
+    Args:
+        formation_error: ``(..., 2)`` [m] ``phi_i`` (:func:`attractive_field`; the env's
+            observation carries it as ``formation_error``).
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` of every other robot.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
+        params: gains.
+        d: [m] repulsion radius (``params.d`` if set, else the task's ``d``: the caller
+            resolves it).
+
+    Returns:
+        ``(..., 2)`` [m/s] ``F_i``.
+    """
+    beta = repulsive_field(relative_positions, desired_relative_positions, d, params.epsilon)
+    return params.k * np.asarray(formation_error, np.float64) + params.eta * beta
+
+
+def vector_field_control(
+    formation_error: ArrayLike,
+    relative_positions: ArrayLike,
+    desired_relative_positions: ArrayLike,
+    params: VectorFieldParams,
+    d: float,
+) -> NDArray[np.float64]:
+    """Front-point velocity of eq. (22) with the Sec. 5 normalisation.
+
+    Args:
+        formation_error: ``(..., 2)`` [m] ``phi_i``.
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` of every other robot.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
+        params: gains.
+        d: [m] repulsion radius.
+
+    Returns:
+        ``(..., 2)`` [m/s] ``mu F_i / sqrt(||F_i||^2 + eps_n)``, length below ``mu``.
+    """
+    f = composite_field(
+        formation_error, relative_positions, desired_relative_positions, params, d
+    )
+    return normalise(f, params.mu, params.eps_n)

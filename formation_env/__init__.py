@@ -1,0 +1,70 @@
+"""formation-env: multi-robot formation control with collision avoidance.
+
+Unicycle robots controlled through their front points (Hernandez-Martinez and
+Aranda-Bricaire, "Collision Avoidance in Formation Control using Discontinuous Vector
+Fields"), over one numpy core batched over many environments, with thin shells:
+
+* :func:`parallel_env` - PettingZoo ``ParallelEnv`` (agents ``robot_0 ... robot_{n-1}``);
+* :func:`env` - the PettingZoo AEC version;
+* :func:`vector_env` - ``num_envs`` teams stepped together with arrays;
+* ``gym.make("formation_env/Formation-v0", scenario=...)`` - a centralised
+  ``gym.Env`` (one id per canonical scenario too), registered on import.
+
+Importing this package loads numpy, gymnasium and pettingzoo only.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from formation_env.config import EnvConfig, make_config
+from formation_env.envs.parallel import FormationParallelEnv, env, parallel_env, raw_env
+from formation_env.envs.vector import FormationVectorEnv, vector_env
+from formation_env.formation import FormationSpec
+from formation_env.observation import ObsLayout
+from formation_env.policy import BatchController, available_controllers, load_controller
+from formation_env.scenarios import CANONICAL, SCENARIOS, Scenario, register_scenario
+from formation_env.task import TaskInfo
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "parallel_env",
+    "env",
+    "raw_env",
+    "vector_env",
+    "FormationParallelEnv",
+    "FormationVectorEnv",
+    "FormationSpec",
+    "EnvConfig",
+    "make_config",
+    "ObsLayout",
+    "TaskInfo",
+    "Scenario",
+    "SCENARIOS",
+    "register_scenario",
+    "BatchController",
+    "load_controller",
+    "available_controllers",
+    "gym_id",
+    "GYM_IDS",
+]
+
+
+def gym_id(scenario: str) -> str:
+    """The registered gym id of a scenario: ``"triangle_loose"`` -> ``"formation_env/TriangleLoose-v0"``."""
+    camel = "".join(part[:1].upper() + part[1:] for part in scenario.split("_"))
+    return f"formation_env/{camel}-v0"
+
+
+_ENTRY_POINT = "formation_env.envs.single:FormationEnv"
+GYM_IDS = {"formation_env/Formation-v0": None} | {gym_id(name): name for name in CANONICAL}
+"""Registered gym id -> scenario (``None`` for the generic id that takes ``scenario=``)."""
+
+for _id, _scenario in GYM_IDS.items():
+    if _id not in registry:
+        register(
+            id=_id,
+            entry_point=_ENTRY_POINT,
+            kwargs={} if _scenario is None else {"scenario": _scenario},
+        )

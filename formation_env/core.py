@@ -1,0 +1,608 @@
+"""The batched numpy core: one physics for every shell.
+
+:class:`FormationCore` holds ``num_envs`` independent teams as arrays
+``(num_envs, n, ...)`` and steps them together. The PettingZoo, AEC and Gymnasium
+shells are this core with ``num_envs = 1``; ``formation_env.vector_env`` is the core
+itself. Environment ``b`` of a core reset with ``seed = s`` draws from its own
+generator seeded ``s + b``, so it follows exactly the trajectory of ``parallel_env``
+reset with ``seed = s + b`` under the same actions.
+
+One step, for all environments at once:
+
+1. validate the actions (before anything changes, so a rejected step changes nothing);
+2. clip them to ``[-1, 1]`` and turn them into unicycle commands ``[v, omega]``
+   (``A^-1(theta) u`` for front-point actions, eq. 22);
+3. delay, wheel-speed limit (curvature kept) and actuation noise;
+4. integrate (exact arcs by default);
+5. metrics of DESIGN section 5 from the true state, rewards, terminations;
+6. observations from the measured (optionally noisy) state;
+7. episode accumulators; finished environments reset themselves (``autoreset``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from formation_env import kinematics
+from formation_env.config import EnvConfig, build_task, make_config
+from formation_env.scenarios import random_start
+from formation_env.task import TaskInfo
+
+__all__ = ["FormationCore", "EPISODE_KEYS", "STEP_INFO_KEYS"]
+
+SUCCESS_TOLERANCE = 0.05
+"""Formation reached when the formation error is at most this fraction of ``d``."""
+VIOLATION_RATIO = 0.98
+"""Violation when the minimum front-point distance falls below this fraction of ``d``."""
+TRAPPED_SPEED = 0.01
+"""Trapped when the mean front-point speed of the last 10 % is below this times u_max."""
+
+STEP_INFO_KEYS = (
+    "formation_error",
+    "min_distance",
+    "min_distance_ratio",
+    "collision",
+    "violation",
+    "formation_reached",
+    "time_s",
+)
+EPISODE_KEYS = (
+    "success",
+    "collision",
+    "violation",
+    "trapped",
+    "min_distance_ratio",
+    "final_error_m",
+    "time_to_formation_s",
+    "control_effort",
+    "chattering",
+    "path_length_m",
+    "length",
+    "duration_s",
+    "return",
+)
+
+
+class FormationCore:
+    """``num_envs`` formation-control tasks stepped together with numpy.
+
+    Args:
+        num_envs: number of independent environments ``B``.
+        config: a validated :class:`~formation_env.config.EnvConfig` (or ``None`` to
+            build one from ``kwargs``).
+        autoreset: reset finished environments inside :meth:`step` (same-step
+            autoreset, see :meth:`step`); when false, a finished environment stays
+            frozen until the next :meth:`reset`.
+        **kwargs: environment keyword arguments (see ``EnvConfig``).
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        config: EnvConfig | None = None,
+        autoreset: bool = True,
+        **kwargs: Any,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.config = config if config is not None else make_config(**kwargs)
+        self.task: TaskInfo
+        self.task, self.scenario = build_task(self.config)
+        self.num_envs = int(num_envs)
+        self.autoreset = bool(autoreset)
+        task, cfg = self.task, self.config
+        n = task.n_agents
+        self.n_agents = n
+        self.layout = task.layout
+        self.obs_dim = task.obs_dim
+        self._point = task.dynamics == "point"
+        self._ell = task.ell
+        self._d = task.d
+        self._tol = SUCCESS_TOLERANCE * task.d
+        self._others = self.layout.others()
+        desired = task.formation.desired_relative()
+        rows = np.arange(n)[:, None]
+        self._desired = desired[rows, self._others]  # (n, n-1, 2)
+        self._mask = task.formation.adjacency[rows, self._others].astype(np.float64)
+        self._has_neighbour_mask = ~self._mask.astype(bool)
+        self._collide_below = 2.0 * task.body_radius
+        slices = self.layout.slices
+        self._sl = slices
+        # Constant parts of the observation, copied into every new observation.
+        self._obs_template = np.zeros((n, self.obs_dim), dtype=np.float32)
+        self._obs_template[:, slices["desired_relative_positions"]] = self._desired.reshape(n, -1)
+        self._obs_template[:, slices["neighbour_mask"]] = self._mask
+        self._obs_template[:, slices["min_distance"]] = task.d
+        if self._point:
+            self._obs_template[:, slices["heading"]] = (1.0, 0.0)
+        self._noisy_obs = cfg.position_noise > 0 or cfg.heading_noise > 0
+        self._unicycle_scale = np.array([task.v_max, task.omega_max])
+        self.max_cycles = task.max_cycles
+        self._w = (
+            cfg.reward_progress / task.d,
+            cfg.reward_distance,
+            cfg.reward_collision,
+            cfg.reward_control,
+            cfg.reward_formation,
+        )
+        self._allocate()
+        self._rngs: list[np.random.Generator] | None = None
+        self._seeds: list[int | None] = [None] * self.num_envs
+        self._needs_reset = True
+
+    # ------------------------------------------------------------------ state
+    def _allocate(self) -> None:
+        B, n = self.num_envs, self.n_agents
+        self.poses = np.zeros((B, n, 3))
+        self.t = np.zeros(B, dtype=np.int64)
+        self.done = np.zeros(B, dtype=bool)
+        self._alpha = np.zeros((B, n, 2))
+        self._agent_error = np.zeros((B, n))
+        self._u_prev = np.zeros((B, n, 2))
+        self._delay = np.zeros((B, self.config.command_delay, n, 2))
+        self._obs = np.zeros((B, n, self.obs_dim), dtype=np.float32)
+        self._metrics: dict[str, np.ndarray] = {}
+        self._ep_min_ratio = np.full(B, np.inf)
+        self._ep_collision = np.zeros(B, dtype=bool)
+        self._ep_violation = np.zeros(B, dtype=bool)
+        self._ep_effort = np.zeros(B)
+        self._ep_path = np.zeros(B)
+        self._ep_tv = np.zeros(B)
+        self._ep_return = np.zeros(B)
+        self._ep_last_bad = np.zeros(B, dtype=np.int64)
+        self._speeds = np.zeros((B, self.max_cycles), dtype=np.float32)
+
+    @property
+    def rngs(self) -> list[np.random.Generator]:
+        """The per-environment generators (created on first use)."""
+        if self._rngs is None:
+            self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
+        return self._rngs
+
+    def state(self) -> np.ndarray:
+        """Copy of the true poses ``(num_envs, n, 3)`` [m, m, rad] (``(.., 2)`` for points)."""
+        return self.poses[..., :2].copy() if self._point else self.poses.copy()
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self,
+        seed: int | list[int] | None = None,
+        options: dict | None = None,
+        rngs: list[np.random.Generator] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start new episodes in every environment.
+
+        Args:
+            seed: ``None`` (continue each environment's generator), an integer ``s``
+                (environment ``b`` gets seed ``s + b``) or one seed per environment.
+            options: ``{"initial_state": poses}`` places robots exactly, with poses
+                ``(n, 3)`` ``[x, y, theta]`` [m, m, rad] (``(n, 2)`` for point robots),
+                or one per environment ``(num_envs, n, 3)``; ``{"spawn_radius": r}``
+                overrides the start disc [m].
+            rngs: generators to use instead of seeding (one per environment); the
+                Gymnasium shell passes its own ``np_random``.
+
+        Returns:
+            observations ``(num_envs, n, obs_dim)`` float32 and infos (arrays).
+        """
+        initial, spawn_radius = self._parse_options(options)
+        if rngs is not None:
+            if len(rngs) != self.num_envs:
+                raise ValueError(f"need {self.num_envs} generators, got {len(rngs)}")
+            self._rngs = list(rngs)
+        elif seed is not None:
+            seeds = self._parse_seed(seed)
+            self._rngs = []
+            for b, s in enumerate(seeds):
+                rng, used = seeding.np_random(s)
+                self._rngs.append(rng)
+                self._seeds[b] = used
+        all_envs = np.arange(self.num_envs)
+        self._reset_envs(all_envs, initial, spawn_radius)
+        self._needs_reset = False
+        return self._obs.copy(), self._step_infos()
+
+    def _parse_seed(self, seed: Any) -> list[int]:
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            if seed < 0:
+                raise ValueError(f"seed must be a non-negative integer, got {seed}")
+            return [int(seed) + b for b in range(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(
+                f"seed must be an int or a list of {self.num_envs} ints, got {len(seeds)}"
+            )
+        return [int(s) for s in seeds]
+
+    def _parse_options(self, options: dict | None) -> tuple[np.ndarray | None, float | None]:
+        if options is None:
+            return None, None
+        if not isinstance(options, dict):
+            raise TypeError(f"options must be a dict, got {type(options).__name__}")
+        unknown = set(options) - {"initial_state", "spawn_radius"}
+        if unknown:
+            raise ValueError(
+                f"unknown reset option(s) {sorted(unknown)}; valid: 'initial_state', "
+                f"'spawn_radius'"
+            )
+        spawn_radius = options.get("spawn_radius")
+        if spawn_radius is not None:
+            if not (isinstance(spawn_radius, (int, float)) and spawn_radius > 0):
+                raise ValueError(f"spawn_radius must be > 0 m, got {spawn_radius!r}")
+        initial = options.get("initial_state")
+        if initial is None:
+            return None, spawn_radius
+        arr = np.array(initial, dtype=np.float64)
+        n, width = self.n_agents, 2 if self._point else 3
+        what = "[x, y]" if self._point else "[x, y, theta]"
+        if arr.shape == (n, width):
+            arr = np.broadcast_to(arr, (self.num_envs, n, width))
+        if arr.shape != (self.num_envs, n, width):
+            raise ValueError(
+                f"initial_state must have shape ({n}, {width}) ({what} per robot, in m"
+                f"{'' if self._point else ', m, rad'}) or ({self.num_envs}, {n}, {width}), "
+                f"got {arr.shape}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("initial_state holds NaN or inf; give finite poses")
+        poses = np.zeros((self.num_envs, n, 3))
+        poses[..., :width] = arr
+        centres = poses[..., :2]
+        gaps = np.linalg.norm(centres[:, :, None] - centres[:, None], axis=-1)
+        gaps[:, np.arange(n), np.arange(n)] = np.inf
+        if (gaps < self._collide_below).any():
+            b, i, j = np.argwhere(gaps < self._collide_below)[0]
+            raise ValueError(
+                f"initial_state places robot_{i} and robot_{j} {gaps[b, i, j]:.4g} m apart, "
+                f"closer than the body diameter {self._collide_below:.4g} m (they overlap); "
+                f"move them apart"
+            )
+        return poses, spawn_radius
+
+    def _reset_envs(
+        self, envs: np.ndarray, initial: np.ndarray | None = None, spawn_radius: float | None = None
+    ) -> None:
+        rngs = self.rngs
+        task = self.task
+        for b in envs:
+            if initial is not None:
+                poses = initial[b]
+            elif self.scenario is not None:
+                poses = self.scenario.sample_start(rngs[b], task.formation, task.ell, spawn_radius)
+            else:
+                radius = spawn_radius or max(0.5, 2.0 * np.abs(task.formation.offsets).max())
+                poses = random_start(rngs[b], task.formation, task.ell, radius)
+            self.poses[b] = poses
+        if self._point:
+            self.poses[envs, :, 2] = 0.0
+        self.t[envs] = 0
+        self.done[envs] = False
+        self._u_prev[envs] = 0.0
+        self._delay[envs] = 0.0
+        self._ep_min_ratio[envs] = np.inf
+        self._ep_collision[envs] = False
+        self._ep_violation[envs] = False
+        self._ep_effort[envs] = 0.0
+        self._ep_path[envs] = 0.0
+        self._ep_tv[envs] = 0.0
+        self._ep_return[envs] = 0.0
+        self._speeds[envs] = 0.0
+        sub = envs if len(envs) < self.num_envs else slice(None)
+        alpha, metrics = self._evaluate(self.poses[sub])
+        self._alpha[sub] = alpha
+        self._agent_error[sub] = metrics["agent_error"]
+        self._store_metrics(sub, metrics)
+        self._ep_min_ratio[sub] = metrics["min_distance_ratio"]
+        self._ep_violation[sub] = metrics["violation"]
+        self._ep_collision[sub] = metrics["collision"]
+        self._ep_last_bad[sub] = np.where(metrics["formation_error"] > self._tol, 0, -1)
+        self._obs[sub] = self._observe(sub, alpha, metrics)
+
+    # ------------------------------------------------------------------ step
+    def validate_actions(self, actions: Any) -> np.ndarray:
+        """Check an action array without changing anything; return it as float64.
+
+        Raises:
+            ValueError: wrong shape, or NaN/inf (naming the environment and robot).
+        """
+        arr = np.asarray(actions, dtype=np.float64)
+        expected = (self.num_envs, self.n_agents, 2)
+        if arr.shape != expected:
+            if arr.shape == (self.n_agents, 2) and self.num_envs == 1:
+                arr = arr[None]
+            else:
+                raise ValueError(
+                    f"actions must have shape {expected} (num_envs, n_agents, 2), got "
+                    f"{arr.shape}"
+                )
+        finite = np.isfinite(arr)
+        if not finite.all():
+            b, i = np.argwhere(~finite.all(axis=-1))[0]
+            raise ValueError(
+                f"action of robot_{i} (environment {b}) is not finite: {arr[b, i].tolist()}; "
+                f"actions must be finite numbers in [-1, 1]"
+            )
+        return arr
+
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        """Advance every running environment by one sample period ``dt``.
+
+        Args:
+            actions: ``(num_envs, n, 2)`` normalised actions; values outside
+                ``[-1, 1]`` are clipped. Actions of frozen environments (finished,
+                with ``autoreset=False``) are ignored.
+
+        Returns:
+            ``(observations, rewards, terminations, truncations, infos)`` with shapes
+            ``(num_envs, n, obs_dim)``, ``(num_envs, n)``, ``(num_envs, n)``,
+            ``(num_envs, n)`` and a dict of arrays. Terminations and truncations are
+            shared by the whole team. With ``autoreset`` (same-step autoreset, as
+            Gymnasium's ``AutoresetMode.SAME_STEP`` and SB3), a finished environment
+            is reset inside this call: the returned observation is the first of its
+            next episode, ``infos["final_obs"][b]`` holds the last one,
+            ``infos["_final"][b]`` is true, and ``infos["episode"]`` (masked by
+            ``infos["_episode"]``) holds the finished episode's metrics.
+
+        Raises:
+            RuntimeError: stepping before :meth:`reset`, or with every environment
+                finished and ``autoreset=False``.
+            ValueError: bad actions (nothing changes).
+        """
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        arr = self.validate_actions(actions)
+        active = ~self.done
+        if not active.any():
+            raise RuntimeError(
+                "every environment has finished its episode; call reset() to start new ones"
+            )
+        sub = slice(None) if active.all() else np.flatnonzero(active)
+        B = self.num_envs
+        a = np.clip(arr[sub], -1.0, 1.0)
+        poses = self.poses[sub]
+        theta = poses[..., 2]
+        task, cfg = self.task, self.config
+        if task.action_type == "front_point":
+            u = a * task.u_max
+            commands = u if self._point else kinematics.front_point_velocity_to_unicycle(
+                u, theta, self._ell
+            )
+        else:
+            commands = a * self._unicycle_scale
+            u = kinematics.unicycle_to_front_point_velocity(commands, theta, self._ell)
+        if cfg.command_delay:
+            queue = self._delay[sub]
+            applied = queue[:, 0].copy()
+            queue = np.concatenate((queue[:, 1:], commands[:, None]), axis=1)
+            self._delay[sub] = queue
+            commands = applied
+        if self._point:
+            if cfg.actuation_noise:
+                commands = commands * (1.0 + cfg.actuation_noise * self._normal(sub, commands.shape[1:]))
+            new_poses = poses.copy()
+            new_poses[..., :2] += task.dt * commands
+        else:
+            commands = kinematics.limit_wheel_speeds(
+                commands, task.wheel_radius, task.axle_length, task.wheel_speed_max
+            )
+            if cfg.actuation_noise:
+                wheels = kinematics.wheel_speeds(commands, task.wheel_radius, task.axle_length)
+                wheels = wheels * (1.0 + cfg.actuation_noise * self._normal(sub, wheels.shape[1:]))
+                commands = kinematics.wheel_speeds_to_unicycle(
+                    wheels, task.wheel_radius, task.axle_length
+                )
+            new_poses = kinematics.step_unicycle(poses, commands, task.dt, cfg.integrator)
+        alpha, m = self._evaluate(new_poses)
+        t = self.t[sub] + 1
+
+        # Rewards: per robot, from the one evaluation above.
+        w_progress, w_distance, w_collision, w_control, w_formation = self._w
+        rewards = w_progress * (self._agent_error[sub] - m["agent_error"])
+        if w_distance:
+            rewards -= w_distance * m["agent_depth"]
+        if w_collision:
+            rewards -= w_collision * m["agent_collision"]
+        if w_control:
+            rewards -= w_control * np.einsum("bij,bij->bi", a, a)
+        if w_formation:
+            rewards += w_formation * m["formation_reached"][:, None]
+
+        terminated = m["collision"] if cfg.terminate_on_collision else np.zeros(len(t), bool)
+        if cfg.terminate_on_success:
+            terminated = terminated | m["formation_reached"]
+        truncated = (t >= self.max_cycles) & ~terminated
+
+        # Episode accumulators.
+        step_path = np.sqrt(np.einsum("bij,bij->bi", alpha - self._alpha[sub], alpha - self._alpha[sub]))
+        du = u - self._u_prev[sub]
+        tv = np.sqrt(np.einsum("bij,bij->bi", du, du)).mean(axis=1)
+        tv[t == 1] = 0.0
+        self._ep_tv[sub] += tv
+        self._ep_effort[sub] += np.einsum("bij,bij->b", u, u) * (task.dt / self.n_agents)
+        self._ep_path[sub] += step_path.mean(axis=1)
+        self._ep_return[sub] += rewards.mean(axis=1)
+        self._ep_min_ratio[sub] = np.minimum(self._ep_min_ratio[sub], m["min_distance_ratio"])
+        self._ep_collision[sub] |= m["collision"]
+        self._ep_violation[sub] |= m["violation"]
+        last_bad = self._ep_last_bad[sub]
+        self._ep_last_bad[sub] = np.where(m["formation_error"] > self._tol, t, last_bad)
+        rows = np.arange(B)[sub]
+        self._speeds[rows, t - 1] = step_path.mean(axis=1) / task.dt
+
+        self.poses[sub] = new_poses
+        self._alpha[sub] = alpha
+        self._agent_error[sub] = m["agent_error"]
+        self._u_prev[sub] = u
+        self.t[sub] = t
+        self._store_metrics(sub, m)
+        self._obs[sub] = self._observe(sub, alpha, m)
+
+        full_rewards = np.zeros((B, self.n_agents))
+        full_rewards[sub] = rewards
+        term = np.zeros(B, dtype=bool)
+        trunc = np.zeros(B, dtype=bool)
+        term[sub] = terminated
+        trunc[sub] = truncated
+        finished = term | trunc
+        infos = self._step_infos()
+        obs = self._obs.copy()
+        if finished.any():
+            envs = np.flatnonzero(finished)
+            infos["episode"] = self._episode_metrics(envs)
+            infos["_episode"] = finished
+            self.done[envs] = True
+            if self.autoreset:
+                infos["final_obs"] = obs.copy()
+                infos["_final"] = finished
+                infos["final_info"] = {k: v.copy() for k, v in infos.items() if isinstance(v, np.ndarray)}
+                self._reset_envs(envs)
+                obs[envs] = self._obs[envs]
+        n = self.n_agents
+        return (
+            obs,
+            full_rewards,
+            np.repeat(term[:, None], n, axis=1),
+            np.repeat(trunc[:, None], n, axis=1),
+            infos,
+        )
+
+    def _normal(self, sub: Any, shape: tuple[int, ...]) -> np.ndarray:
+        rows = np.arange(self.num_envs)[sub]
+        rngs = self.rngs
+        return np.stack([rngs[b].standard_normal(shape) for b in rows])
+
+    # --------------------------------------------------------------- metrics
+    def _evaluate(self, poses: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Metrics of DESIGN section 5 for poses ``(b, n, 3)``; also returns ``alpha``."""
+        alpha = poses[..., :2] if self._point else kinematics.front_point(poses, self._ell)
+        rel = alpha[:, self._others] - alpha[:, :, None]  # (b, n, n-1, 2)
+        dist = np.sqrt(np.einsum("bijk,bijk->bij", rel, rel))
+        err_vec = rel - self._desired
+        edge_err = np.sqrt(np.einsum("bijk,bijk->bij", err_vec, err_vec))
+        edge_err[:, self._has_neighbour_mask] = 0.0
+        agent_error = edge_err.max(axis=2)
+        agent_min = dist.min(axis=2)
+        min_distance = agent_min.min(axis=1)
+        d = self._d
+        agent_collision = np.zeros(agent_min.shape, dtype=bool)
+        # Bodies can only touch when front points are within 2 (r_body + ell).
+        if (min_distance < self._collide_below + 2.0 * self._ell).any():
+            centres = poses[..., :2]
+            crel = centres[:, self._others] - centres[:, :, None]
+            cdist = np.sqrt(np.einsum("bijk,bijk->bij", crel, crel))
+            agent_collision = (cdist < self._collide_below).any(axis=2)
+        formation_error = agent_error.max(axis=1)
+        metrics = {
+            "formation_error": formation_error,
+            "min_distance": min_distance,
+            "min_distance_ratio": min_distance / d,
+            "collision": agent_collision.any(axis=1),
+            "violation": min_distance < VIOLATION_RATIO * d,
+            "formation_reached": formation_error <= self._tol,
+            "agent_error": agent_error,
+            "agent_min_distance": agent_min,
+            "agent_collision": agent_collision,
+            "agent_depth": np.maximum(0.0, 1.0 - dist / d).sum(axis=2),
+            "_rel": rel,
+            "_err_vec": err_vec,
+        }
+        return alpha, metrics
+
+    def _store_metrics(self, sub: Any, m: dict[str, np.ndarray]) -> None:
+        if not self._metrics:
+            B = self.num_envs
+            for key in STEP_INFO_KEYS[:-1] + ("agent_error", "agent_min_distance", "agent_collision"):
+                value = m[key]
+                self._metrics[key] = np.zeros((B,) + value.shape[1:], dtype=value.dtype)
+        for key, store in self._metrics.items():
+            store[sub] = m[key]
+
+    def _step_infos(self) -> dict[str, Any]:
+        infos = {key: value.copy() for key, value in self._metrics.items()}
+        infos["time_s"] = self.t * self.task.dt
+        return infos
+
+    def _episode_metrics(self, envs: np.ndarray) -> dict[str, np.ndarray]:
+        """Episode metrics (DESIGN section 5) for the listed envs, as ``(num_envs,)`` arrays."""
+        B, dt, u_max = self.num_envs, self.task.dt, self.task.u_max
+        T = self.t[envs]
+        final_error = self._metrics["formation_error"][envs]
+        collision = self._ep_collision[envs]
+        success = (final_error <= self._tol) & ~collision
+        window = np.maximum(1, np.ceil(0.1 * T).astype(np.int64))
+        cumsum = np.cumsum(self._speeds[envs].astype(np.float64), axis=1)
+        rows = np.arange(len(envs))
+        total = cumsum[rows, T - 1]
+        before = np.where(T - window - 1 >= 0, cumsum[rows, np.maximum(T - window - 1, 0)], 0.0)
+        tail_speed = (total - before) / window
+        trapped = ~success & (tail_speed < TRAPPED_SPEED * u_max)
+        ttf = np.where(success, (self._ep_last_bad[envs] + 1) * dt, np.nan)
+        values = {
+            "success": success,
+            "collision": collision,
+            "violation": self._ep_violation[envs],
+            "trapped": trapped,
+            "min_distance_ratio": self._ep_min_ratio[envs],
+            "final_error_m": final_error,
+            "time_to_formation_s": ttf,
+            "control_effort": self._ep_effort[envs],
+            "chattering": self._ep_tv[envs] / (T * dt) / u_max,
+            "path_length_m": self._ep_path[envs],
+            "length": T,
+            "duration_s": T * dt,
+            "return": self._ep_return[envs],
+        }
+        out = {}
+        for key, value in values.items():
+            full = np.zeros(B, dtype=value.dtype)
+            if value.dtype.kind == "f":
+                full[:] = np.nan
+            full[envs] = value
+            out[key] = full
+        return out
+
+    # ----------------------------------------------------------- observation
+    def _observe(self, sub: Any, alpha: np.ndarray, m: dict[str, np.ndarray]) -> np.ndarray:
+        poses = self.poses[sub]
+        rel, err_vec = m["_rel"], m["_err_vec"]
+        theta = poses[..., 2]
+        if self._noisy_obs:
+            cfg = self.config
+            noise = self._normal(sub, (self.n_agents, 3))
+            theta = theta + cfg.heading_noise * noise[..., 2]
+            measured = poses[..., :2] + cfg.position_noise * noise[..., :2]
+            if not self._point:
+                measured = measured + self._ell * np.stack((np.cos(theta), np.sin(theta)), -1)
+            else:
+                theta = np.zeros_like(theta)
+            rel = measured[:, self._others] - measured[:, :, None]
+            err_vec = rel - self._desired
+        b = rel.shape[0]
+        sl = self._sl
+        obs = np.empty((b, self.n_agents, self.obs_dim), dtype=np.float32)
+        obs[:] = self._obs_template
+        if not self._point:
+            obs[..., sl["heading"]] = np.stack((np.cos(theta), np.sin(theta)), axis=-1)
+        obs[..., sl["formation_error"]] = np.einsum("bijk,ij->bik", err_vec, self._mask)
+        obs[..., sl["relative_positions"]] = rel.reshape(b, self.n_agents, -1)
+        if self._point:
+            obs[..., sl["relative_headings"]] = np.tile((1.0, 0.0), self.n_agents - 1)
+        else:
+            dtheta = theta[:, self._others] - theta[:, :, None]
+            obs[..., sl["relative_headings"]] = np.stack(
+                (np.cos(dtheta), np.sin(dtheta)), axis=-1
+            ).reshape(b, self.n_agents, -1)
+        return obs
+
+    @property
+    def observations(self) -> np.ndarray:
+        """Copy of the current observations ``(num_envs, n, obs_dim)``."""
+        return self._obs.copy()
+
+    def seeds(self) -> list[int | None]:
+        """The seed each environment was last seeded with (``None`` if unseeded)."""
+        return list(self._seeds)
+

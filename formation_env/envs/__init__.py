@@ -1,0 +1,1 @@
+"""The environment shells over :class:`formation_env.core.FormationCore`."""

@@ -1,0 +1,287 @@
+"""PettingZoo shells: :class:`FormationParallelEnv` and the AEC :func:`env`.
+
+| Import             | ``formation_env.parallel_env(scenario="triangle")``          |
+|--------------------|--------------------------------------------------------------|
+| Actions            | Continuous                                                   |
+| Parallel API       | Yes (native); AEC through ``formation_env.env()``            |
+| Agents             | ``robot_0 ... robot_{n-1}``                                  |
+| Agent count        | ``n`` (2 to any; 30 in ``crowd30``)                          |
+| Action shape       | ``(2,)``                                                     |
+| Action values      | ``Box(-1, 1, (2,), float32)``                                |
+| Observation shape  | ``(obs_dim,)`` with ``obs_dim = 6 n + 1`` (see ObsLayout)     |
+| State shape        | ``(3 n,)`` poses (``(2 n,)`` for point robots)               |
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from pettingzoo.utils import conversions, wrappers
+
+from formation_env.config import make_config
+from formation_env.core import FormationCore
+from formation_env.task import TaskInfo
+
+__all__ = ["FormationParallelEnv", "parallel_env", "env", "raw_env"]
+
+_ENV_DOC = """
+## Description
+
+``n`` unicycle robots (eq. 19 of Hernandez-Martinez & Aranda-Bricaire, "Collision
+Avoidance in Formation Control using Discontinuous Vector Fields") must reach a
+formation, given as desired relative positions ``c_ij`` of their front points
+``alpha_i = (x_i + ell cos th_i, y_i + ell sin th_i)``, without two front points coming
+closer than the minimum allowed distance ``d`` and without their bodies colliding.
+The formation is free in position and fixed in orientation, as in the paper.
+
+## Action Space
+
+``Box(-1, 1, (2,), float32)`` per robot. With ``action_type="front_point"`` (default)
+the action times ``u_max`` (0.1 m/s) is the desired world-frame velocity of the front
+point; the env applies ``[v, omega] = A^-1(theta) u`` (eq. 22) and the wheel-speed
+limit (curvature kept). With ``action_type="unicycle"`` the action is
+``[v / v_max, omega / omega_max]``. Out-of-range actions are clipped to ``[-1, 1]``;
+NaN or inf raise ``ValueError`` naming the robot, and the step changes nothing.
+
+## Observation Space
+
+A float32 vector per robot, world frame, laid out by
+:class:`formation_env.observation.ObsLayout` (decode by name: ``env.task.layout``):
+heading ``[cos, sin]`` (2), formation error ``phi_i`` (2, m), relative front-point
+positions of the others (2(n-1), m), their desired relative positions ``c_ij``
+(2(n-1), m), neighbour mask (n-1), relative headings ``[cos, sin]`` (2(n-1)),
+``d`` (1, m). Others are ordered ``(i+1) % n, (i+2) % n, ...``.
+
+## Rewards
+
+Per robot ``i``, per step: ``reward_progress * (e_i(t-1) - e_i(t)) / d`` (``e_i`` the
+largest error of ``i``'s graph edges, m) ``- reward_distance * sum_j max(0, 1 - r_ij / d)``
+``- reward_collision * [i's body overlaps another]`` ``- reward_control * ||a_i||^2``
+``+ reward_formation * [formation error <= 0.05 d]``. Defaults 1, 1, 10, 0.01, 0.1.
+
+## Starting State
+
+The scenario's distribution (front points uniform in a disc, ``1.1 d`` apart, headings
+uniform, unless the scenario says otherwise), or exact poses through
+``reset(options={"initial_state": poses})``.
+
+## Episode End
+
+Termination (whole team) on a body collision when ``terminate_on_collision`` (default),
+and on reaching the formation when ``terminate_on_success``; truncation after
+``max_cycles`` steps. ``infos[agent]`` carries the metrics of the instant
+(``formation_error``, ``min_distance``, ``min_distance_ratio``, ``collision``,
+``violation``, ...) and, on the last step, ``"episode"`` with the episode's metrics.
+
+## Arguments
+
+See :class:`formation_env.config.EnvConfig` (all JSON values, all with units).
+
+## Version History
+
+* v0: initial release.
+"""
+
+
+class FormationParallelEnv(ParallelEnv):
+    __doc__ = "Formation control of unicycle robots, PettingZoo parallel API.\n" + _ENV_DOC
+
+    metadata = {"name": "formation_v0", "render_modes": ["human", "rgb_array"], "render_fps": 100}
+
+    def __init__(self, **kwargs: Any) -> None:
+        self.config = make_config(**kwargs)
+        self._core = FormationCore(1, self.config, autoreset=False)
+        self.task: TaskInfo = self._core.task
+        self.render_mode = self.config.render_mode
+        self.metadata = dict(self.metadata, render_fps=round(1.0 / self.task.dt))
+        self.possible_agents = self.task.agents
+        self.agents: list[str] = []
+        n, obs_dim = self.task.n_agents, self.task.obs_dim
+        self._observation_spaces = {
+            a: spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32) for a in self.possible_agents
+        }
+        self._action_spaces = {
+            a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents
+        }
+        width = 2 if self.task.dynamics == "point" else 3
+        self.state_space = spaces.Box(-np.inf, np.inf, (n * width,), np.float32)
+        self._renderer = None
+        self._ended = True
+
+    # PettingZoo asks for the same space object on every call.
+    def observation_space(self, agent: str) -> spaces.Box:
+        """Observation space of one robot."""
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        """Action space of one robot: ``Box(-1, 1, (2,), float32)``."""
+        return self._action_spaces[agent]
+
+    @property
+    def core(self) -> FormationCore:
+        """The batched core (``num_envs = 1``) this env runs on."""
+        return self._core
+
+    def reset(
+        self, seed: int | None = None, options: dict | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+        """Start an episode.
+
+        Args:
+            seed: seeds the env's generator; ``None`` continues it.
+            options: ``{"initial_state": poses}`` with poses ``(n, 3)`` [m, m, rad]
+                (``(n, 2)`` for point robots) places robots exactly;
+                ``{"spawn_radius": r}`` [m] widens or narrows the start disc.
+
+        Returns:
+            observations and infos, keyed by agent.
+        """
+        obs, infos = self._core.reset(seed=seed, options=options)
+        self.agents = list(self.possible_agents)
+        self._ended = False
+        if self._renderer is not None:
+            self._renderer.reset()
+        if self.render_mode == "human":
+            self.render()
+        return self._split(obs[0]), self._agent_infos(infos)
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """Advance all robots by ``dt``.
+
+        Args:
+            actions: one action per live agent, ``{"robot_0": array([ax, ay]), ...}``.
+
+        Returns:
+            ``(observations, rewards, terminations, truncations, infos)``, dicts keyed
+            by agent. When the episode ends, ``agents`` becomes empty.
+
+        Raises:
+            RuntimeError: stepping before ``reset()`` or after the episode ended.
+            TypeError, KeyError, ValueError: malformed actions (nothing changes).
+        """
+        if self._ended:
+            raise RuntimeError(
+                "the episode has ended (or reset() was never called); call reset() before "
+                "step()"
+            )
+        if not isinstance(actions, dict):
+            raise TypeError(
+                f"actions must be a dict keyed by {self.agents}, got {type(actions).__name__}"
+            )
+        missing = [a for a in self.agents if a not in actions]
+        extra = [a for a in actions if a not in self._action_spaces]
+        if missing or extra:
+            raise KeyError(
+                f"actions must have exactly the keys {self.agents}; missing {missing}, "
+                f"unknown {extra}"
+            )
+        rows = []
+        for agent in self.possible_agents:
+            value = np.asarray(actions[agent], dtype=np.float64)
+            if value.shape != (2,):
+                raise ValueError(
+                    f"action of {agent} must have shape (2,), got {value.shape}; each robot "
+                    f"takes [ax, ay] in [-1, 1]"
+                )
+            rows.append(value)
+        obs, rewards, term, trunc, infos = self._core.step(np.stack(rows)[None])
+        agents = self.possible_agents
+        obs_d = self._split(obs[0])
+        rew_d = dict(zip(agents, rewards[0].tolist()))
+        done_term = bool(term[0, 0])
+        done_trunc = bool(trunc[0, 0])
+        term_d = dict.fromkeys(agents, done_term)
+        trunc_d = dict.fromkeys(agents, done_trunc)
+        info_d = self._agent_infos(infos)
+        if done_term or done_trunc:
+            self.agents = []
+            self._ended = True
+        if self.render_mode == "human":
+            self.render()
+        return obs_d, rew_d, term_d, trunc_d, info_d
+
+    def _split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        return dict(zip(self.possible_agents, obs))
+
+    def _agent_infos(self, infos: dict[str, Any]) -> dict[str, dict]:
+        team = {
+            "formation_error": float(infos["formation_error"][0]),
+            "min_distance": float(infos["min_distance"][0]),
+            "min_distance_ratio": float(infos["min_distance_ratio"][0]),
+            "collision": bool(infos["collision"][0]),
+            "violation": bool(infos["violation"][0]),
+            "formation_reached": bool(infos["formation_reached"][0]),
+            "time_s": float(infos["time_s"][0]),
+        }
+        episode = None
+        if "episode" in infos:
+            episode = {k: v[0].item() for k, v in infos["episode"].items()}
+            if np.isnan(episode["time_to_formation_s"]):
+                episode["time_to_formation_s"] = None
+        errors = infos["agent_error"][0].tolist()
+        nearest = infos["agent_min_distance"][0].tolist()
+        collided = infos["agent_collision"][0].tolist()
+        out = {}
+        for i, agent in enumerate(self.possible_agents):
+            info = dict(team, agent_error=errors[i], agent_min_distance=nearest[i],
+                        agent_collision=collided[i])
+            if episode is not None:
+                info["episode"] = dict(episode)
+            out[agent] = info
+        return out
+
+    def state(self) -> np.ndarray:
+        """Global state: every robot's pose, flattened, float32 (m, m, rad)."""
+        return self._core.state()[0].astype(np.float32).ravel()
+
+    def render(self) -> np.ndarray | None:
+        """Draw the current state; an ``(H, W, 3)`` uint8 frame in ``rgb_array`` mode."""
+        if self.render_mode is None:
+            gymnasium.logger.warn(
+                "You are calling render method without specifying any render mode. "
+                "Pass render_mode='rgb_array' (or 'human') to parallel_env()."
+            )
+            return None
+        if self._renderer is None:
+            from formation_env.rendering import Renderer
+
+            self._renderer = Renderer(self.task, self.render_mode)
+        return self._renderer.draw(self._core.poses[0], float(self._core.t[0] * self.task.dt))
+
+    def close(self) -> None:
+        """Release the renderer (safe to call twice)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def parallel_env(**kwargs: Any) -> FormationParallelEnv:
+    """Create the PettingZoo ``ParallelEnv``.
+
+    Args:
+        **kwargs: environment keyword arguments, plain JSON values (see
+            :class:`formation_env.config.EnvConfig`), e.g. ``scenario="triangle"``.
+
+    Raises:
+        ValueError: an unknown keyword or a bad value (the message says the fix).
+    """
+    return FormationParallelEnv(**kwargs)
+
+
+def raw_env(**kwargs: Any):
+    """The AEC version without PettingZoo's checking wrappers."""
+    return conversions.parallel_to_aec(parallel_env(**kwargs))
+
+
+def env(**kwargs: Any):
+    """Create the PettingZoo AEC env (robots act in turn; physics steps after the last).
+
+    Args:
+        **kwargs: as :func:`parallel_env`.
+    """
+    # No AssertOutOfBoundsWrapper: out-of-range actions are clipped by design.
+    return wrappers.OrderEnforcingWrapper(raw_env(**kwargs))

@@ -1,0 +1,280 @@
+"""Named scenarios: a formation, a minimum allowed distance ``d`` and a start distribution.
+
+Each scenario is reachable as ``parallel_env(scenario=name)``, ``vector_env(n, scenario=name)``
+and through its gym id. Random starts are sampled from the env's seeded generator and
+never place two front points closer than ``1.1 d`` (so no robot starts inside another's
+safety circle, let alone overlapping it).
+
+Scenarios are data; :func:`register_scenario` adds one (for example a trap start found
+by an analysis).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from formation_env.formation import FormationSpec
+
+__all__ = [
+    "Scenario",
+    "SCENARIOS",
+    "register_scenario",
+    "get_scenario",
+    "sample_separated_points",
+    "DEFAULT_D",
+]
+
+DEFAULT_D = 0.2
+"""[m] minimum allowed distance of the generic scenarios (the paper's is 0.198 m)."""
+
+# The paper's experiments: c21 = z1* - z2 = [-0.14, -0.14] m, so d = ||c21|| = 0.198 m.
+_PAPER_C21 = np.array([-0.14, -0.14])
+_PAPER_OFFSETS = [(0.5 * _PAPER_C21).tolist(), (-0.5 * _PAPER_C21).tolist()]
+_PAPER_D = float(np.linalg.norm(_PAPER_C21))
+
+# Start generator: (rng, formation, ell, spawn_radius) -> poses (n, 3) [m, m, rad].
+StartFn = Callable[[np.random.Generator, FormationSpec, float, float], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named task.
+
+    Attributes:
+        name: the ``scenario=`` value.
+        description: one line for tables and docs.
+        n_agents: team size.
+        shape: formation shape name (see :class:`FormationSpec.shape`) or explicit
+            ``(n, 2)`` offsets [m] as nested lists.
+        d: minimum allowed distance [m].
+        spacing_factor: slot spacing as a multiple of ``d`` (1 is the paper's tight
+            case, where the goal lies on every repulsion circle).
+        graph: neighbour graph name, or ``None`` for the shape's default.
+        max_cycles: default episode length [steps].
+        start: ``"random"``, ``"fixed"`` or a :data:`StartFn`.
+        spawn_radius: radius of the disc that random front points are drawn from [m].
+        initial_state: fixed ``(n, 3)`` poses for ``start="fixed"``.
+    """
+
+    name: str
+    description: str
+    n_agents: int
+    shape: Any = "polygon"
+    d: float = DEFAULT_D
+    spacing_factor: float = 1.0
+    graph: str | None = None
+    max_cycles: int = 2000
+    start: Any = "random"
+    spawn_radius: float = 0.5
+    initial_state: tuple | None = None
+
+    def formation(self, d: float | None = None) -> FormationSpec:
+        """Build the scenario's formation, optionally for another ``d`` [m]."""
+        d = self.d if d is None else float(d)
+        if isinstance(self.shape, str):
+            spec = FormationSpec.shape(
+                self.shape, self.n_agents, d, spacing=self.spacing_factor * d, graph=self.graph
+            )
+        else:
+            offsets = np.asarray(self.shape, dtype=float) * (d / self.d)
+            spec = FormationSpec.from_offsets(offsets, d, graph=self.graph or "complete")
+        return FormationSpec(spec.offsets, spec.adjacency, spec.d, self.name)
+
+    def sample_start(
+        self,
+        rng: np.random.Generator,
+        formation: FormationSpec,
+        ell: float,
+        spawn_radius: float | None = None,
+    ) -> np.ndarray:
+        """Draw initial poses ``(n, 3)`` [m, m, rad] from this scenario's distribution."""
+        radius = self.spawn_radius if spawn_radius is None else spawn_radius
+        if self.start == "fixed":
+            return np.array(self.initial_state, dtype=np.float64)
+        if self.start == "random":
+            return random_start(rng, formation, ell, radius)
+        return np.asarray(self.start(rng, formation, ell, radius), dtype=np.float64)
+
+
+def sample_separated_points(
+    rng: np.random.Generator, n: int, radius: float, separation: float, tries: int = 2000
+) -> np.ndarray:
+    """Draw ``n`` points uniformly in a disc, pairwise at least ``separation`` apart.
+
+    Sequential rejection sampling; deterministic for a given generator state.
+
+    Args:
+        rng: the env's generator.
+        n: number of points.
+        radius: disc radius [m].
+        separation: minimum pairwise distance [m].
+        tries: attempts per point before giving up.
+
+    Returns:
+        ``(n, 2)`` points [m].
+    """
+    points = np.empty((n, 2))
+    for i in range(n):
+        for _ in range(tries):
+            r = radius * np.sqrt(rng.random())
+            phi = 2.0 * np.pi * rng.random()
+            candidate = (r * np.cos(phi), r * np.sin(phi))
+            if i == 0 or np.min(np.hypot(*(points[:i] - candidate).T)) >= separation:
+                points[i] = candidate
+                break
+        else:
+            raise ValueError(
+                f"cannot place {n} robots {separation:.3g} m apart in a disc of radius "
+                f"{radius:.3g} m; increase spawn_radius"
+            )
+    return points
+
+
+def _poses_from_front_points(alpha: np.ndarray, theta: np.ndarray, ell: float) -> np.ndarray:
+    return np.column_stack(
+        (alpha[:, 0] - ell * np.cos(theta), alpha[:, 1] - ell * np.sin(theta), theta)
+    )
+
+
+def random_start(
+    rng: np.random.Generator, formation: FormationSpec, ell: float, spawn_radius: float
+) -> np.ndarray:
+    """Front points uniform in a disc, ``1.1 d`` apart; headings uniform."""
+    alpha = sample_separated_points(rng, formation.n, spawn_radius, 1.1 * formation.d)
+    theta = rng.uniform(-np.pi, np.pi, formation.n)
+    return _poses_from_front_points(alpha, theta, ell)
+
+
+def saddle_start(
+    rng: np.random.Generator, formation: FormationSpec, ell: float, spawn_radius: float
+) -> np.ndarray:
+    """Two robots on the stable set of Khatib's saddle.
+
+    With ``c21`` the desired ``alpha_1 - alpha_2`` (one-based, as the paper), Khatib's
+    field on the ray ``p = alpha_1 - alpha_2 = -lambda c21``, ``lambda > 0``, is parallel
+    to the ray (both the attraction to ``c21`` and the radial repulsion are), so
+    relative motion starting there stays on the line through the goal and the origin
+    and ends at the saddle inside the circle ``d`` (Sec. 2, Fig. 1). Headings are
+    aligned with that line so that the unicycles' front points also move exactly
+    along it (``omega = 0``), and the distance is drawn in ``[1.5 d, 3 d]``.
+    """
+    c21 = formation.offsets[0] - formation.offsets[1]
+    direction = -c21 / np.linalg.norm(c21)
+    gap = rng.uniform(1.5, 3.0) * formation.d
+    centre = rng.uniform(-0.5, 0.5, 2) * spawn_radius
+    alpha = np.stack((centre + 0.5 * gap * direction, centre - 0.5 * gap * direction))
+    theta = np.full(2, np.arctan2(direction[1], direction[0]))
+    return _poses_from_front_points(alpha, theta, ell)
+
+
+def swap_start(
+    rng: np.random.Generator, formation: FormationSpec, ell: float, spawn_radius: float
+) -> np.ndarray:
+    """Every robot starts in the slot of the robot opposite it, so all must pass."""
+    n = formation.n
+    alpha = formation.offsets[(np.arange(n) + n // 2) % n].copy()
+    alpha += rng.normal(0.0, 0.05 * formation.d, alpha.shape)
+    alpha += rng.uniform(-0.5, 0.5, 2) * spawn_radius
+    theta = rng.uniform(-np.pi, np.pi, n)
+    return _poses_from_front_points(alpha, theta, ell)
+
+
+SCENARIOS: dict[str, Scenario] = {}
+
+
+def register_scenario(scenario: Scenario) -> Scenario:
+    """Add a scenario to :data:`SCENARIOS` (its name must be new)."""
+    if scenario.name in SCENARIOS:
+        raise ValueError(f"scenario {scenario.name!r} is already registered")
+    SCENARIOS[scenario.name] = scenario
+    return scenario
+
+
+def get_scenario(name: str) -> Scenario:
+    """Look up a scenario by name, with a helpful error."""
+    try:
+        return SCENARIOS[name]
+    except (KeyError, TypeError):
+        import difflib
+
+        close = difflib.get_close_matches(str(name), SCENARIOS, n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise ValueError(
+            f"unknown scenario {name!r}.{hint} Known scenarios: {sorted(SCENARIOS)}"
+        ) from None
+
+
+register_scenario(
+    Scenario(
+        "paper_exp1",
+        "Paper Exp. 1: two YSR-A robots, c21 = [-0.14, -0.14] m, the paper's start",
+        2,
+        shape=_PAPER_OFFSETS,
+        d=_PAPER_D,
+        max_cycles=2000,
+        start="fixed",
+        initial_state=((0.1625, 0.1252, 0.7797), (-0.1706, -0.1948, -2.4772)),
+    )
+)
+register_scenario(
+    Scenario(
+        "paper_exp2",
+        "Paper Exp. 2: as Exp. 1 with the paper's second start",
+        2,
+        shape=_PAPER_OFFSETS,
+        d=_PAPER_D,
+        max_cycles=2000,
+        start="fixed",
+        initial_state=((0.2318, 0.1359, 0.6047), (-0.2300, -0.1852, -2.4812)),
+    )
+)
+register_scenario(
+    Scenario("pair", "Two robots side by side at spacing d, random start", 2,
+             shape="line", max_cycles=1500, spawn_radius=0.4)
+)
+register_scenario(
+    Scenario(
+        "saddle_trap",
+        "Two robots started on the stable set of Khatib's saddle (far side of the goal line)",
+        2,
+        shape="line",
+        max_cycles=1500,
+        start=saddle_start,
+    )
+)
+register_scenario(
+    Scenario("triangle", "Equilateral triangle, side = d (the paper's tight case)", 3)
+)
+register_scenario(
+    Scenario("triangle_loose", "Equilateral triangle, side = 1.5 d", 3, spacing_factor=1.5)
+)
+register_scenario(Scenario("square", "Square, side = d", 4))
+register_scenario(Scenario("pentagon", "Regular pentagon, side = d", 5, spawn_radius=0.6))
+register_scenario(Scenario("hexagon", "Regular hexagon, side = d", 6, spawn_radius=0.6))
+register_scenario(Scenario("line", "Four robots in a line, spacing d, path graph", 4,
+                           shape="line", spawn_radius=0.6))
+register_scenario(
+    Scenario(
+        "swap",
+        "Square of side 1.5 d; each robot starts in the opposite slot and must pass",
+        4,
+        spacing_factor=1.5,
+        start=swap_start,
+        spawn_radius=0.2,
+    )
+)
+register_scenario(
+    Scenario("crowd10", "Ten robots into a grid of spacing 1.5 d, nearest-neighbour graph",
+             10, shape="grid", spacing_factor=1.5, max_cycles=3000, spawn_radius=1.0)
+)
+register_scenario(
+    Scenario("crowd30", "Thirty robots into a grid of spacing 1.5 d, nearest-neighbour graph",
+             30, shape="grid", spacing_factor=1.5, max_cycles=4000, spawn_radius=1.6)
+)
+
+CANONICAL = tuple(SCENARIOS)
+"""The scenarios shipped with the package, in documentation order."""

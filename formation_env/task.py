@@ -1,0 +1,75 @@
+"""What a controller may know about a task: :class:`TaskInfo`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from formation_env.formation import FormationSpec
+from formation_env.observation import ObsLayout
+
+__all__ = ["TaskInfo"]
+
+
+@dataclass(frozen=True, eq=False)
+class TaskInfo:
+    """The public description of an environment that controllers are built from.
+
+    Every shell (``parallel_env``, ``env``, ``vector_env`` and the gym envs'
+    ``unwrapped``) exposes one as ``.task``.
+
+    Attributes:
+        formation: the desired formation (offsets, graph, ``d``).
+        scenario: scenario name, or ``None`` for a custom task.
+        dynamics: ``"unicycle"`` or ``"point"``.
+        action_type: ``"front_point"`` or ``"unicycle"``.
+        dt: sample period [s].
+        u_max: front-point speed per unit action [m/s] (the paper's ``mu``).
+        ell: front-point offset ``ell`` [m].
+        v_max: linear speed per unit action for ``action_type="unicycle"`` [m/s].
+        omega_max: angular speed per unit action for ``action_type="unicycle"`` [rad/s].
+        wheel_radius: ``r`` [m].
+        axle_length: ``L`` [m].
+        wheel_speed_max: wheel-speed limit [rad/s].
+        body_radius: robot body radius [m]; bodies closer than twice it collide.
+        max_cycles: steps per episode.
+    """
+
+    formation: FormationSpec
+    scenario: str | None
+    dynamics: str
+    action_type: str
+    dt: float
+    u_max: float
+    ell: float
+    v_max: float
+    omega_max: float
+    wheel_radius: float
+    axle_length: float
+    wheel_speed_max: float
+    body_radius: float
+    max_cycles: int
+
+    @property
+    def n_agents(self) -> int:
+        """Team size ``n``."""
+        return self.formation.n
+
+    @property
+    def d(self) -> float:
+        """Minimum allowed distance ``d`` [m]."""
+        return self.formation.d
+
+    @property
+    def layout(self) -> ObsLayout:
+        """Named slices of each robot's observation."""
+        return ObsLayout(self.formation.n)
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of each robot's observation vector."""
+        return self.layout.size
+
+    @property
+    def agents(self) -> list[str]:
+        """Agent names ``robot_0 ... robot_{n-1}``."""
+        return [f"robot_{i}" for i in range(self.formation.n)]
