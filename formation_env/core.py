@@ -24,6 +24,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from gymnasium import logger
 from gymnasium.utils import seeding
 
 from formation_env import kinematics
@@ -224,9 +225,11 @@ class FormationCore:
             raise TypeError(f"options must be a dict, got {type(options).__name__}")
         unknown = set(options) - {"initial_state", "spawn_radius"}
         if unknown:
-            raise ValueError(
-                f"unknown reset option(s) {sorted(unknown)}; valid: 'initial_state', "
-                f"'spawn_radius'"
+            # A warning, not an error: PettingZoo's API test passes arbitrary options
+            # and Gymnasium envs conventionally ignore keys they do not know.
+            logger.warn(
+                f"ignoring unknown reset option(s) {sorted(unknown)}; this env reads "
+                f"'initial_state' and 'spawn_radius'"
             )
         spawn_radius = options.get("spawn_radius")
         if spawn_radius is not None:
