@@ -1,0 +1,149 @@
+"""The analytic laws as controllers of the shared protocol (:class:`BatchController`).
+
+Each controller decodes *its own robot's* observation through the env's named layout
+(the paper's law is decentralised: robot ``i`` uses its formation error, the other robots'
+relative front points and its desired relative positions, nothing global), evaluates a pure
+law of :mod:`baselines.vector_field`, :mod:`baselines.khatib` or :mod:`baselines.cbf` on
+the whole batch at once, and converts the front-point velocity into the env's actions with
+:func:`formation_env.kinematics.front_point_velocity_to_action` (``A^-1(th)`` of eq. (22)
+for ``action_type="unicycle"``, a division by ``u_max`` for front-point actions). No state,
+no randomness: the same observations always give the same actions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar
+
+import numpy as np
+
+from baselines.cbf import CBFParams, cbf_control
+from baselines.khatib import KhatibParams, khatib_control, physical_eta
+from baselines.vector_field import VectorFieldParams, vector_field_control
+from formation_env.kinematics import front_point_velocity_to_action
+from formation_env.policy import BatchController
+
+__all__ = [
+    "CBFController",
+    "KhatibController",
+    "LawController",
+    "VectorFieldController",
+    "make_params",
+]
+
+
+def make_params(cls: type, base: Any = None, **overrides: Any) -> Any:
+    """Build a parameter dataclass from a preset and overrides by name.
+
+    Args:
+        cls: the parameter dataclass.
+        base: a preset instance to start from (default: the class defaults).
+        **overrides: field values.
+
+    Returns:
+        The parameters.
+
+    Raises:
+        ValueError: an override names no field (the message lists the valid names).
+    """
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(overrides) - set(names))
+    if unknown:
+        raise ValueError(
+            f"unknown parameter(s) {unknown} for {cls.__name__}; valid names are {names}"
+        )
+    base = cls() if base is None else base
+    return dataclasses.replace(base, **overrides)
+
+
+class LawController(BatchController):
+    """A decentralised law ``u_i = f(observation_i)`` as a batch controller.
+
+    Args:
+        env_or_task: an env of ``formation_env`` (any shell) or its ``TaskInfo``.
+        params: the law's parameter dataclass.
+        name: label for tables (the preset name).
+    """
+
+    params_class: ClassVar[type]
+
+    def __init__(self, env_or_task: Any, params: Any = None, name: str | None = None):
+        super().__init__(env_or_task)
+        if params is None:
+            params = self.params_class()
+        if not isinstance(params, self.params_class):
+            raise TypeError(
+                f"{type(self).__name__} takes {self.params_class.__name__}, got "
+                f"{type(params).__name__}"
+            )
+        self.law_params = params
+        self.name = name or type(self).__name__
+        self.d = float(params.d) if params.d is not None else float(self.task.d)
+        self.params = dataclasses.asdict(params) | {"d_used": self.d}
+
+    def velocity(
+        self, formation_error: np.ndarray, rel: np.ndarray, desired: np.ndarray
+    ) -> np.ndarray:
+        """Front-point velocity ``(..., 2)`` [m/s] from decoded observation fields."""
+        raise NotImplementedError
+
+    def front_point_velocity(self, observations: np.ndarray) -> np.ndarray:
+        """Decode observations ``(..., n, obs_dim)`` and return ``u`` ``(..., n, 2)`` [m/s]."""
+        obs = np.asarray(observations)
+        get = self.layout.get
+        fe = get(obs, "formation_error").astype(np.float64)
+        rel = get(obs, "relative_positions").astype(np.float64)
+        des = get(obs, "desired_relative_positions").astype(np.float64)
+        return self.velocity(fe, rel, des)
+
+    def act_batch(self, observations: np.ndarray) -> np.ndarray:
+        """Actions ``(num_envs, n, 2)`` float32 for observations ``(num_envs, n, obs_dim)``."""
+        obs = np.asarray(observations)
+        if obs.ndim < 2 or obs.shape[-2:] != (self.task.n_agents, self.task.obs_dim):
+            raise ValueError(
+                f"observations must have shape (num_envs, {self.task.n_agents}, "
+                f"{self.task.obs_dim}), got {obs.shape}"
+            )
+        u = self.front_point_velocity(obs)
+        heading = self.layout.get(obs, "heading").astype(np.float64)
+        return front_point_velocity_to_action(u, heading, self.task)
+
+
+class VectorFieldController(LawController):
+    """The paper's vector field, eqs. (9), (10), (22) (:mod:`baselines.vector_field`)."""
+
+    params_class = VectorFieldParams
+
+    def velocity(
+        self, formation_error: np.ndarray, rel: np.ndarray, desired: np.ndarray
+    ) -> np.ndarray:
+        """See :func:`baselines.vector_field.vector_field_control`."""
+        return vector_field_control(formation_error, rel, desired, self.law_params, self.d)
+
+
+class KhatibController(LawController):
+    """Khatib's potential field, eqs. (3)-(8) (:mod:`baselines.khatib`)."""
+
+    params_class = KhatibParams
+
+    def __init__(self, env_or_task: Any, params: Any = None, name: str | None = None):
+        super().__init__(env_or_task, params, name)
+        self.params["eta_physical"] = physical_eta(self.law_params, self.d)
+
+    def velocity(
+        self, formation_error: np.ndarray, rel: np.ndarray, desired: np.ndarray
+    ) -> np.ndarray:
+        """See :func:`baselines.khatib.khatib_control`."""
+        return khatib_control(formation_error, rel, desired, self.law_params, self.d)
+
+
+class CBFController(LawController):
+    """Barrier-certificate filter over the attractive law (:mod:`baselines.cbf`)."""
+
+    params_class = CBFParams
+
+    def velocity(
+        self, formation_error: np.ndarray, rel: np.ndarray, desired: np.ndarray
+    ) -> np.ndarray:
+        """See :func:`baselines.cbf.cbf_control`."""
+        return cbf_control(formation_error, rel, desired, self.law_params, self.d)
