@@ -1,0 +1,149 @@
+import copy
+
+import numpy as np
+import pytest
+
+import formation_env
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(n_agents=1), "n_agents must be an integer >= 2"),
+        (dict(n_agents=2.5), "n_agents"),
+        (dict(dt=0), "dt must be positive"),
+        (dict(dt=-0.1), "dt must be positive"),
+        (dict(d=0), "d must be positive"),
+        (dict(d=float("nan")), "d must be positive"),
+        (dict(scenario="triangel"), "Did you mean 'triangle'"),
+        (dict(dynamic="point"), "did you mean 'dynamics'"),
+        (dict(dynamics="bicycle"), "dynamics must be one of"),
+        (dict(action_type="torque"), "action_type must be one of"),
+        (dict(render_mode="window"), "render_mode must be one of"),
+        (dict(max_cycles=0), "max_cycles"),
+        (dict(command_delay=-1), "command_delay"),
+        (dict(position_noise=-0.1), "position_noise"),
+        (dict(scenario="triangle", n_agents=4), "has 3 robots"),
+        (dict(scenario="triangle", formation="line"), "not both"),
+        (dict(formation=[[0, 0], [0.1, 0]], d=0.2), "closer than the minimum"),
+        (dict(formation="star"), "formation must be one of"),
+        (dict(dynamics="point", action_type="unicycle"), "point robots"),
+        (dict(body_radius=0.2), "do not fit"),
+        (dict(terminate_on_collision="yes"), "true or false"),
+    ],
+)
+def test_invalid_kwargs(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        formation_env.parallel_env(**kwargs)
+    with pytest.raises(ValueError, match=match):
+        formation_env.vector_env(2, **kwargs)
+
+
+def _snapshot(env):
+    core = env.core
+    return (core.poses.copy(), core.t.copy(), core.observations,
+            copy.deepcopy(core.rngs[0].bit_generator.state), list(env.agents))
+
+
+def _same(a, b):
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert np.array_equal(a[2], b[2]) and a[3] == b[3] and a[4] == b[4]
+
+
+@pytest.mark.parametrize(
+    "actions, error, match",
+    [
+        ([0.0, 0.0], TypeError, "must be a dict"),
+        ({"robot_0": [0, 0]}, KeyError, "missing"),
+        ({"robot_0": [0, 0], "robot_1": [0, 0], "robot_9": [0, 0]}, KeyError, "unknown"),
+        ({"robot_0": [0, 0], "robot_1": [0, 0, 0]}, ValueError, "robot_1 must have shape"),
+        ({"robot_0": [0, 0], "robot_1": [np.nan, 0]}, ValueError, "robot_1"),
+        ({"robot_0": [np.inf, 0], "robot_1": [0, 0]}, ValueError, "robot_0"),
+    ],
+)
+def test_rejected_step_changes_nothing(actions, error, match):
+    env = formation_env.parallel_env(scenario="pair", actuation_noise=0.1, position_noise=0.01)
+    env.reset(seed=0)
+    env.step({a: np.array([0.3, -0.2]) for a in env.agents})
+    before = _snapshot(env)
+    with pytest.raises(error, match=match):
+        env.step(actions)
+    _same(before, _snapshot(env))
+    # ... and the env carries on exactly as one that never saw the bad step.
+    clean = formation_env.parallel_env(scenario="pair", actuation_noise=0.1, position_noise=0.01)
+    clean.reset(seed=0)
+    clean.step({a: np.array([0.3, -0.2]) for a in clean.agents})
+    o1 = env.step({a: np.ones(2) for a in env.agents})[0]
+    o2 = clean.step({a: np.ones(2) for a in clean.agents})[0]
+    assert all(np.array_equal(o1[a], o2[a]) for a in o1)
+
+
+def test_vector_env_rejects_bad_actions_without_change():
+    venv = formation_env.vector_env(3, scenario="triangle")
+    venv.reset(seed=0)
+    poses = venv.state()
+    with pytest.raises(ValueError, match=r"shape \(3, 3, 2\)"):
+        venv.step(np.zeros((3, 2)))
+    bad = np.zeros((3, 3, 2))
+    bad[2, 1, 0] = np.nan
+    with pytest.raises(ValueError, match="robot_1 \\(environment 2\\)"):
+        venv.step(bad)
+    assert np.array_equal(poses, venv.state()) and (venv.t == 0).all()
+
+
+def test_out_of_range_actions_are_clipped():
+    a = formation_env.parallel_env(scenario="pair")
+    b = formation_env.parallel_env(scenario="pair")
+    a.reset(seed=0)
+    b.reset(seed=0)
+    oa = a.step({"robot_0": [5.0, -9.0], "robot_1": [0.5, 2.0]})[0]
+    ob = b.step({"robot_0": [1.0, -1.0], "robot_1": [0.5, 1.0]})[0]
+    assert all(np.array_equal(oa[k], ob[k]) for k in oa)
+
+
+def test_step_before_reset_and_after_the_end():
+    env = formation_env.parallel_env(scenario="pair", max_cycles=2)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({"robot_0": [0, 0], "robot_1": [0, 0]})
+    env.reset(seed=0)
+    for _ in range(2):
+        env.step({a: [0, 0] for a in env.agents})
+    with pytest.raises(RuntimeError, match="ended"):
+        env.step({"robot_0": [0, 0], "robot_1": [0, 0]})
+
+
+@pytest.mark.parametrize(
+    "state, match",
+    [
+        ([[0, 0, 0], [0.01, 0, 0]], "overlap"),
+        ([[0, 0, 0], [np.nan, 0, 0]], "NaN"),
+        ([[0, 0], [1, 0]], r"shape \(2, 3\)"),
+        ([[0, 0, 0], [1, 0, 0], [2, 0, 0]], r"shape \(2, 3\)"),
+    ],
+)
+def test_bad_initial_states(state, match):
+    env = formation_env.parallel_env(scenario="pair")
+    env.reset(seed=0)
+    before = env.state()
+    with pytest.raises(ValueError, match=match):
+        env.reset(options={"initial_state": state})
+    assert np.array_equal(before, env.state())
+
+
+def test_initial_state_places_robots_exactly():
+    env = formation_env.parallel_env(scenario="pair")
+    env.reset(options={"initial_state": [[0.1, 0.2, 0.3], [-0.4, 0.5, -0.6]]})
+    assert np.allclose(env.state(), [0.1, 0.2, 0.3, -0.4, 0.5, -0.6])
+    points = formation_env.parallel_env(scenario="pair", dynamics="point")
+    obs, _ = points.reset(options={"initial_state": [[0.0, 0.0], [0.5, 0.0]]})
+    layout = points.task.layout
+    assert np.allclose(layout.get(obs["robot_0"], "relative_positions"), [[0.5, 0.0]])
+
+
+def test_gym_env_rejects_wrong_action_shape():
+    import gymnasium as gym
+
+    env = gym.make("formation_env/Triangle-v0").unwrapped
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(6,\)"):
+        env.step(np.zeros(4))

@@ -1,0 +1,122 @@
+import numpy as np
+import pytest
+
+import formation_env
+from formation_env import SCENARIOS
+
+KWARGS = [
+    dict(scenario="triangle"),
+    dict(scenario="pair", position_noise=0.01, actuation_noise=0.1, command_delay=2),
+    dict(n_agents=5, dynamics="point"),
+    dict(scenario="square", action_type="unicycle", max_cycles=100),
+    dict(scenario="swap", integrator="euler", max_cycles=120, terminate_on_collision=False),
+]
+
+
+def _parallel_rollout(kwargs, seed, actions):
+    env = formation_env.parallel_env(**kwargs)
+    obs, _ = env.reset(seed=seed)
+    out = []
+    for a in actions:
+        if not env.agents:
+            obs, _ = env.reset()
+        obs, rew, term, trunc, infos = env.step(
+            {agent: a[i] for i, agent in enumerate(env.possible_agents)}
+        )
+        done = any(term.values()) or any(trunc.values())
+        out.append((np.stack(list(obs.values())), np.array(list(rew.values())), done,
+                    env.state()))
+    return out
+
+
+@pytest.mark.parametrize("kwargs", KWARGS, ids=lambda k: "-".join(map(str, k.values())))
+def test_batch_env_b_equals_parallel_env_seeded_s_plus_b(kwargs):
+    num_envs, seed, steps = 3, 11, 250
+    venv = formation_env.vector_env(num_envs, **kwargs)
+    rng = np.random.default_rng(5)
+    actions = rng.uniform(-1.3, 1.3, (steps, num_envs, venv.n_agents, 2))
+    venv.reset(seed=seed)
+    batch = []
+    for a in actions:
+        obs, rew, term, trunc, infos = venv.step(a)
+        final = infos.get("final_obs", obs)
+        batch.append((obs.copy(), final.copy(), rew.copy(), (term | trunc)[:, 0].copy()))
+    for b in range(num_envs):
+        single = _parallel_rollout(kwargs, seed + b, actions[:, b])
+        for k, (obs, rew, done, _) in enumerate(single):
+            v_obs, v_final, v_rew, v_done = batch[k]
+            assert done == v_done[b]
+            # On a finished step the parallel env returns the last observation, which
+            # the autoresetting batch keeps in final_obs.
+            assert np.array_equal(obs, (v_final if done else v_obs)[b]), (b, k)
+            assert np.array_equal(rew, v_rew[b]), (b, k)
+
+
+def test_autoreset_starts_the_next_episode_in_the_same_step():
+    venv = formation_env.vector_env(2, scenario="pair", max_cycles=5)
+    obs, _ = venv.reset(seed=0)
+    for _ in range(4):
+        obs, *_ = venv.step(np.zeros((2, 2, 2)))
+    obs, rew, term, trunc, infos = venv.step(np.zeros((2, 2, 2)))
+    assert trunc.all() and infos["_final"].all() and infos["_episode"].all()
+    assert not np.array_equal(obs, infos["final_obs"])
+    assert (venv.t == 0).all()
+    assert infos["episode"]["length"].tolist() == [5, 5]
+    # The next episode continues each environment's own generator.
+    fresh = formation_env.parallel_env(scenario="pair", max_cycles=5)
+    fresh.reset(seed=1)
+    for _ in range(5):
+        fresh.step({a: np.zeros(2) for a in fresh.agents})
+    second, _ = fresh.reset()
+    assert np.array_equal(np.stack(list(second.values())), obs[1])
+
+
+def test_without_autoreset_finished_envs_freeze():
+    venv = formation_env.vector_env(2, autoreset=False, scenario="pair", max_cycles=3)
+    venv.reset(seed=0)
+    venv.max_cycles = 3
+    for _ in range(3):
+        venv.step(np.zeros((2, 2, 2)))
+    assert venv.done.all()
+    frozen = venv.state()
+    with pytest.raises(RuntimeError, match="reset"):
+        venv.step(np.zeros((2, 2, 2)))
+    assert np.array_equal(frozen, venv.state())
+
+
+def test_mixed_finished_and_running_envs():
+    venv = formation_env.vector_env(3, autoreset=False, scenario="pair", max_cycles=50)
+    venv.reset(seed=0)
+    venv.done[1] = True  # as if env 1 had finished early
+    before = venv.state()[1]
+    obs, rew, *_ = venv.step(np.ones((3, 2, 2)))
+    assert np.array_equal(venv.state()[1], before)
+    assert (rew[1] == 0).all() and (venv.t == [1, 0, 1]).all()
+
+
+def test_shapes_and_info_arrays():
+    venv = formation_env.vector_env(4, scenario="hexagon")
+    obs, infos = venv.reset(seed=3)
+    assert obs.shape == (4, 6, venv.obs_dim) and obs.dtype == np.float32
+    assert venv.single_observation_space.shape == (venv.obs_dim,)
+    obs, rew, term, trunc, infos = venv.step(venv.action_space.sample())
+    assert rew.shape == term.shape == trunc.shape == (4, 6)
+    for key in ("formation_error", "min_distance", "min_distance_ratio", "collision", "violation"):
+        assert infos[key].shape == (4,)
+    assert infos["agent_error"].shape == (4, 6)
+
+
+def test_per_env_seed_list():
+    venv = formation_env.vector_env(2, scenario="triangle")
+    a, _ = venv.reset(seed=[7, 3])
+    b, _ = formation_env.vector_env(1, scenario="triangle").reset(seed=3)
+    assert np.array_equal(a[1], b[0])
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_every_scenario_resets_and_steps_in_a_batch(name):
+    venv = formation_env.vector_env(2, scenario=name)
+    obs, infos = venv.reset(seed=0)
+    assert np.isfinite(obs).all()
+    assert not infos["collision"].any()
+    venv.step(np.zeros((2, venv.n_agents, 2)))
