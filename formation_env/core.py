@@ -108,7 +108,21 @@ class FormationCore:
         rows = np.arange(n)[:, None]
         self._desired = desired[rows, self._others]  # (n, n-1, 2)
         self._mask = task.formation.adjacency[rows, self._others].astype(np.float64)
-        self._has_neighbour_mask = ~self._mask.astype(bool)
+        # Neighbour slots of each robot, padded to the largest degree by repeating its
+        # first neighbour (harmless for a max; weighted 0 in sums), so sparse graphs of
+        # large teams evaluate only their edges.
+        degree = self._mask.sum(axis=1).astype(int)
+        width = int(degree.max())
+        self._complete = bool(degree.min() == n - 1)
+        slots = np.zeros((n, width), dtype=np.int64)
+        weights = np.zeros((n, width))
+        for i in range(n):
+            found = np.flatnonzero(self._mask[i])
+            slots[i, : len(found)] = found
+            slots[i, len(found):] = found[0]
+            weights[i, : len(found)] = 1.0
+        self._nbr_slots, self._nbr_weights = slots, weights
+        self._nbr_desired = self._desired[rows, slots]  # (n, width, 2)
         self._collide_below = 2.0 * task.body_radius
         slices = self.layout.slices
         self._sl = slices
@@ -119,6 +133,7 @@ class FormationCore:
         self._obs_template[:, slices["min_distance"]] = task.d
         if self._point:
             self._obs_template[:, slices["heading"]] = (1.0, 0.0)
+            self._obs_template[:, slices["relative_headings"]] = np.tile((1.0, 0.0), n - 1)
         self._noisy_obs = cfg.position_noise > 0 or cfg.heading_noise > 0
         self._unicycle_scale = np.array([task.v_max, task.omega_max])
         self.max_cycles = task.max_cycles
@@ -144,7 +159,9 @@ class FormationCore:
         self._agent_error = np.zeros((B, n))
         self._u_prev = np.zeros((B, n, 2))
         self._delay = np.zeros((B, self.config.command_delay, n, 2))
-        self._obs = np.zeros((B, n, self.obs_dim), dtype=np.float32)
+        # Constant slices (desired positions, mask, d) are written once here; steps
+        # overwrite only the changing ones.
+        self._obs = np.repeat(self._obs_template[None], B, axis=0)
         self._metrics: dict[str, np.ndarray] = {}
         self._ep_min_ratio = np.full(B, np.inf)
         self._ep_collision = np.zeros(B, dtype=bool)
@@ -154,7 +171,9 @@ class FormationCore:
         self._ep_tv = np.zeros(B)
         self._ep_return = np.zeros(B)
         self._ep_last_bad = np.zeros(B, dtype=np.int64)
-        self._speeds = np.zeros((B, self.max_cycles), dtype=np.float32)
+        self._window = max(1, int(np.ceil(0.1 * self.max_cycles)))
+        self._speeds = np.zeros((B, self._window))
+        self._rows = np.arange(B)
 
     @property
     def rngs(self) -> list[np.random.Generator]:
@@ -302,7 +321,7 @@ class FormationCore:
         self._ep_violation[sub] = metrics["violation"]
         self._ep_collision[sub] = metrics["collision"]
         self._ep_last_bad[sub] = np.where(metrics["formation_error"] > self._tol, 0, -1)
-        self._obs[sub] = self._observe(sub, alpha, metrics)
+        self._observe(sub, metrics)
 
     # ------------------------------------------------------------------ step
     def validate_actions(self, actions: Any) -> np.ndarray:
@@ -362,9 +381,10 @@ class FormationCore:
             raise RuntimeError(
                 "every environment has finished its episode; call reset() to start new ones"
             )
-        sub = slice(None) if active.all() else np.flatnonzero(active)
+        full = bool(active.all())
+        sub = slice(None) if full else np.flatnonzero(active)
         B = self.num_envs
-        a = np.clip(arr[sub], -1.0, 1.0)
+        a = np.minimum(np.maximum(arr if full else arr[sub], -1.0), 1.0)
         poses = self.poses[sub]
         theta = poses[..., 2]
         task, cfg = self.task, self.config
@@ -384,7 +404,8 @@ class FormationCore:
             commands = applied
         if self._point:
             if cfg.actuation_noise:
-                commands = commands * (1.0 + cfg.actuation_noise * self._normal(sub, commands.shape[1:]))
+                noise = self._normal(sub, commands.shape[1:])
+                commands = commands * (1.0 + cfg.actuation_noise * noise)
             new_poses = poses.copy()
             new_poses[..., :2] += task.dt * commands
         else:
@@ -393,13 +414,15 @@ class FormationCore:
             )
             if cfg.actuation_noise:
                 wheels = kinematics.wheel_speeds(commands, task.wheel_radius, task.axle_length)
-                wheels = wheels * (1.0 + cfg.actuation_noise * self._normal(sub, wheels.shape[1:]))
+                noise = self._normal(sub, wheels.shape[1:])
+                wheels = wheels * (1.0 + cfg.actuation_noise * noise)
                 commands = kinematics.wheel_speeds_to_unicycle(
                     wheels, task.wheel_radius, task.axle_length
                 )
             new_poses = kinematics.step_unicycle(poses, commands, task.dt, cfg.integrator)
         alpha, m = self._evaluate(new_poses)
         t = self.t[sub] + 1
+        inv_n = 1.0 / self.n_agents
 
         # Rewards: per robot, from the one evaluation above.
         w_progress, w_distance, w_collision, w_control, w_formation = self._w
@@ -413,27 +436,31 @@ class FormationCore:
         if w_formation:
             rewards += w_formation * m["formation_reached"][:, None]
 
-        terminated = m["collision"] if cfg.terminate_on_collision else np.zeros(len(t), bool)
+        if cfg.terminate_on_collision:
+            terminated = m["collision"]
+        else:
+            terminated = np.zeros(len(t), dtype=bool)
         if cfg.terminate_on_success:
             terminated = terminated | m["formation_reached"]
         truncated = (t >= self.max_cycles) & ~terminated
 
-        # Episode accumulators.
-        step_path = np.sqrt(np.einsum("bij,bij->bi", alpha - self._alpha[sub], alpha - self._alpha[sub]))
+        # Episode accumulators (DESIGN section 5).
+        step = alpha - self._alpha[sub]
+        mean_step = np.sqrt(np.einsum("bij,bij->bi", step, step)).sum(axis=1) * inv_n
         du = u - self._u_prev[sub]
-        tv = np.sqrt(np.einsum("bij,bij->bi", du, du)).mean(axis=1)
-        tv[t == 1] = 0.0
+        tv = np.sqrt(np.einsum("bij,bij->bi", du, du)).sum(axis=1) * inv_n
+        tv[t == 1] = 0.0  # no previous command on the first step
         self._ep_tv[sub] += tv
-        self._ep_effort[sub] += np.einsum("bij,bij->b", u, u) * (task.dt / self.n_agents)
-        self._ep_path[sub] += step_path.mean(axis=1)
-        self._ep_return[sub] += rewards.mean(axis=1)
+        self._ep_effort[sub] += np.einsum("bij,bij->b", u, u) * (task.dt * inv_n)
+        self._ep_path[sub] += mean_step
+        self._ep_return[sub] += rewards.sum(axis=1) * inv_n
         self._ep_min_ratio[sub] = np.minimum(self._ep_min_ratio[sub], m["min_distance_ratio"])
         self._ep_collision[sub] |= m["collision"]
         self._ep_violation[sub] |= m["violation"]
         last_bad = self._ep_last_bad[sub]
         self._ep_last_bad[sub] = np.where(m["formation_error"] > self._tol, t, last_bad)
-        rows = np.arange(B)[sub]
-        self._speeds[rows, t - 1] = step_path.mean(axis=1) / task.dt
+        # Only the last 10 % of front-point speeds matter (trapped): a ring buffer.
+        self._speeds[self._rows[sub], (t - 1) % self._window] = mean_step * (1.0 / task.dt)
 
         self.poses[sub] = new_poses
         self._alpha[sub] = alpha
@@ -441,14 +468,17 @@ class FormationCore:
         self._u_prev[sub] = u
         self.t[sub] = t
         self._store_metrics(sub, m)
-        self._obs[sub] = self._observe(sub, alpha, m)
+        self._observe(sub, m)
 
-        full_rewards = np.zeros((B, self.n_agents))
-        full_rewards[sub] = rewards
-        term = np.zeros(B, dtype=bool)
-        trunc = np.zeros(B, dtype=bool)
-        term[sub] = terminated
-        trunc[sub] = truncated
+        if full:
+            full_rewards, term, trunc = rewards, terminated, truncated
+        else:
+            full_rewards = np.zeros((B, self.n_agents))
+            full_rewards[sub] = rewards
+            term = np.zeros(B, dtype=bool)
+            trunc = np.zeros(B, dtype=bool)
+            term[sub] = terminated
+            trunc[sub] = truncated
         finished = term | trunc
         infos = self._step_infos()
         obs = self._obs.copy()
@@ -460,7 +490,9 @@ class FormationCore:
             if self.autoreset:
                 infos["final_obs"] = obs.copy()
                 infos["_final"] = finished
-                infos["final_info"] = {k: v.copy() for k, v in infos.items() if isinstance(v, np.ndarray)}
+                infos["final_info"] = {
+                    k: v.copy() for k, v in infos.items() if isinstance(v, np.ndarray)
+                }
                 self._reset_envs(envs)
                 obs[envs] = self._obs[envs]
         n = self.n_agents
@@ -478,37 +510,45 @@ class FormationCore:
         return np.stack([rngs[b].standard_normal(shape) for b in rows])
 
     # --------------------------------------------------------------- metrics
+    def _edge_errors(self, rel: np.ndarray) -> np.ndarray:
+        """``(alpha_j - alpha_i) - c_ij`` over each robot's neighbour slots ``(b, n, width, 2)``."""
+        if self._complete:
+            return rel - self._desired
+        return rel[:, np.arange(self.n_agents)[:, None], self._nbr_slots] - self._nbr_desired
+
     def _evaluate(self, poses: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Metrics of DESIGN section 5 for poses ``(b, n, 3)``; also returns ``alpha``."""
         alpha = poses[..., :2] if self._point else kinematics.front_point(poses, self._ell)
         rel = alpha[:, self._others] - alpha[:, :, None]  # (b, n, n-1, 2)
-        dist = np.sqrt(np.einsum("bijk,bijk->bij", rel, rel))
-        err_vec = rel - self._desired
-        edge_err = np.sqrt(np.einsum("bijk,bijk->bij", err_vec, err_vec))
-        edge_err[:, self._has_neighbour_mask] = 0.0
-        agent_error = edge_err.max(axis=2)
-        agent_min = dist.min(axis=2)
+        dist2 = np.einsum("bijk,bijk->bij", rel, rel)
+        err_vec = self._edge_errors(rel)
+        agent_error = np.sqrt(np.einsum("bijk,bijk->bij", err_vec, err_vec).max(axis=2))
+        agent_min = np.sqrt(dist2.min(axis=2))
         min_distance = agent_min.min(axis=1)
         d = self._d
+        if (min_distance < d).any():
+            depth = np.maximum(0.0, 1.0 - np.sqrt(dist2) * (1.0 / d)).sum(axis=2)
+        else:
+            depth = np.zeros_like(agent_min)
         agent_collision = np.zeros(agent_min.shape, dtype=bool)
         # Bodies can only touch when front points are within 2 (r_body + ell).
         if (min_distance < self._collide_below + 2.0 * self._ell).any():
             centres = poses[..., :2]
             crel = centres[:, self._others] - centres[:, :, None]
-            cdist = np.sqrt(np.einsum("bijk,bijk->bij", crel, crel))
-            agent_collision = (cdist < self._collide_below).any(axis=2)
+            cdist2 = np.einsum("bijk,bijk->bij", crel, crel)
+            agent_collision = (cdist2 < self._collide_below**2).any(axis=2)
         formation_error = agent_error.max(axis=1)
         metrics = {
             "formation_error": formation_error,
             "min_distance": min_distance,
-            "min_distance_ratio": min_distance / d,
+            "min_distance_ratio": min_distance * (1.0 / d),
             "collision": agent_collision.any(axis=1),
             "violation": min_distance < VIOLATION_RATIO * d,
             "formation_reached": formation_error <= self._tol,
             "agent_error": agent_error,
             "agent_min_distance": agent_min,
             "agent_collision": agent_collision,
-            "agent_depth": np.maximum(0.0, 1.0 - dist / d).sum(axis=2),
+            "agent_depth": depth,
             "_rel": rel,
             "_err_vec": err_vec,
         }
@@ -535,12 +575,12 @@ class FormationCore:
         final_error = self._metrics["formation_error"][envs]
         collision = self._ep_collision[envs]
         success = (final_error <= self._tol) & ~collision
+        # Mean speed over the last ceil(0.1 T) steps, read back from the ring buffer.
         window = np.maximum(1, np.ceil(0.1 * T).astype(np.int64))
-        cumsum = np.cumsum(self._speeds[envs].astype(np.float64), axis=1)
-        rows = np.arange(len(envs))
-        total = cumsum[rows, T - 1]
-        before = np.where(T - window - 1 >= 0, cumsum[rows, np.maximum(T - window - 1, 0)], 0.0)
-        tail_speed = (total - before) / window
+        lag = (T[:, None] - 1 - np.arange(self._window)[None, :]) % self._window
+        recent = np.take_along_axis(self._speeds[envs], lag, axis=1)
+        keep = np.arange(self._window)[None, :] < window[:, None]
+        tail_speed = (recent * keep).sum(axis=1) / window
         trapped = ~success & (tail_speed < TRAPPED_SPEED * u_max)
         ttf = np.where(success, (self._ep_last_bad[envs] + 1) * dt, np.nan)
         values = {
@@ -568,37 +608,43 @@ class FormationCore:
         return out
 
     # ----------------------------------------------------------- observation
-    def _observe(self, sub: Any, alpha: np.ndarray, m: dict[str, np.ndarray]) -> np.ndarray:
+    def _observe(self, sub: Any, m: dict[str, np.ndarray]) -> None:
+        """Write the observations of the environments ``sub`` into ``self._obs``."""
         poses = self.poses[sub]
         rel, err_vec = m["_rel"], m["_err_vec"]
         theta = poses[..., 2]
         if self._noisy_obs:
             cfg = self.config
             noise = self._normal(sub, (self.n_agents, 3))
-            theta = theta + cfg.heading_noise * noise[..., 2]
             measured = poses[..., :2] + cfg.position_noise * noise[..., :2]
-            if not self._point:
-                measured = measured + self._ell * np.stack((np.cos(theta), np.sin(theta)), -1)
-            else:
+            if self._point:
                 theta = np.zeros_like(theta)
+            else:
+                theta = theta + cfg.heading_noise * noise[..., 2]
+                measured = measured + self._ell * np.stack((np.cos(theta), np.sin(theta)), -1)
             rel = measured[:, self._others] - measured[:, :, None]
-            err_vec = rel - self._desired
-        b = rel.shape[0]
+            err_vec = self._edge_errors(rel)
+        in_place = isinstance(sub, slice)
+        obs = self._obs if in_place else self._obs[sub]
+        b, n = rel.shape[0], self.n_agents
         sl = self._sl
-        obs = np.empty((b, self.n_agents, self.obs_dim), dtype=np.float32)
-        obs[:] = self._obs_template
+        weights = self._mask if self._complete else self._nbr_weights
+        obs[..., sl["formation_error"]] = np.einsum("bijk,ij->bik", err_vec, weights)
+        obs[..., sl["relative_positions"]] = rel.reshape(b, n, -1)
         if not self._point:
-            obs[..., sl["heading"]] = np.stack((np.cos(theta), np.sin(theta)), axis=-1)
-        obs[..., sl["formation_error"]] = np.einsum("bijk,ij->bik", err_vec, self._mask)
-        obs[..., sl["relative_positions"]] = rel.reshape(b, self.n_agents, -1)
-        if self._point:
-            obs[..., sl["relative_headings"]] = np.tile((1.0, 0.0), self.n_agents - 1)
-        else:
-            dtheta = theta[:, self._others] - theta[:, :, None]
-            obs[..., sl["relative_headings"]] = np.stack(
-                (np.cos(dtheta), np.sin(dtheta)), axis=-1
-            ).reshape(b, self.n_agents, -1)
-        return obs
+            cos, sin = np.cos(theta), np.sin(theta)
+            heading = obs[..., sl["heading"]]
+            heading[..., 0] = cos
+            heading[..., 1] = sin
+            # cos and sin of theta_j - theta_i by the addition formulas: no trig on the
+            # n^2 pairs.
+            cos_j, sin_j = cos[:, self._others], sin[:, self._others]
+            cos_i, sin_i = cos[:, :, None], sin[:, :, None]
+            relative = obs[..., sl["relative_headings"]].reshape(b, n, n - 1, 2)
+            relative[..., 0] = cos_j * cos_i + sin_j * sin_i
+            relative[..., 1] = sin_j * cos_i - cos_j * sin_i
+        if not in_place:
+            self._obs[sub] = obs
 
     @property
     def observations(self) -> np.ndarray:

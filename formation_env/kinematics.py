@@ -69,9 +69,10 @@ def front_point(poses: np.ndarray, ell: float) -> np.ndarray:
         ``(..., 2)`` front-point positions [m].
     """
     theta = poses[..., 2]
-    return np.stack(
-        (poses[..., 0] + ell * np.cos(theta), poses[..., 1] + ell * np.sin(theta)), axis=-1
-    )
+    out = np.empty(poses.shape[:-1] + (2,))
+    out[..., 0] = poses[..., 0] + ell * np.cos(theta)
+    out[..., 1] = poses[..., 1] + ell * np.sin(theta)
+    return out
 
 
 def decoupling_matrix(theta: np.ndarray | float, ell: float) -> np.ndarray:
@@ -122,7 +123,11 @@ def front_point_velocity_to_unicycle(
     """
     c, s = np.cos(theta), np.sin(theta)
     ux, uy = u[..., 0], u[..., 1]
-    return np.stack((c * ux + s * uy, (c * uy - s * ux) / ell), axis=-1)
+    # Written into one buffer rather than np.stack: this runs every env step.
+    out = np.empty(np.broadcast_shapes(u.shape, np.shape(theta) + (2,)))
+    out[..., 0] = c * ux + s * uy
+    out[..., 1] = (c * uy - s * ux) * (1.0 / ell)
+    return out
 
 
 def unicycle_to_front_point_velocity(
@@ -140,7 +145,10 @@ def unicycle_to_front_point_velocity(
     """
     c, s = np.cos(theta), np.sin(theta)
     v, omega = commands[..., 0], commands[..., 1]
-    return np.stack((c * v - ell * s * omega, s * v + ell * c * omega), axis=-1)
+    out = np.empty(np.broadcast_shapes(commands.shape, np.shape(theta) + (2,)))
+    out[..., 0] = c * v - ell * s * omega
+    out[..., 1] = s * v + ell * c * omega
+    return out
 
 
 def unicycle_rhs(poses: np.ndarray, commands: np.ndarray) -> np.ndarray:
@@ -176,9 +184,11 @@ def step_unicycle(
     if method == "exact":
         theta = poses[..., 2]
         v, omega = commands[..., 0], commands[..., 1]
-        half = 0.5 * omega * dt
-        # sin(h)/h -> 1 as omega -> 0; np.sinc(x) = sin(pi x)/(pi x) is finite at 0.
-        chord = v * dt * np.sinc(half / np.pi)
+        half = (0.5 * dt) * omega
+        # The chord of the arc is v dt sin(h)/h, h = omega dt / 2; sin(h)/h -> 1 as
+        # omega -> 0 (a straight segment), and sin(h)/h is accurate for tiny h != 0.
+        ratio = np.divide(np.sin(half), half, out=np.ones_like(half), where=half != 0.0)
+        chord = (v * dt) * ratio
         mid = theta + half
         out = np.empty(np.broadcast_shapes(poses.shape, commands.shape[:-1] + (3,)))
         out[..., 0] = poses[..., 0] + chord * np.cos(mid)
@@ -272,7 +282,9 @@ def limit_wheel_speeds(
         return commands
     peak = (
         np.abs(commands[..., 0]) + 0.5 * axle_length * np.abs(commands[..., 1])
-    ) / wheel_radius
+    ) * (1.0 / wheel_radius)
+    if peak.size == 0 or peak.max() <= wheel_speed_max:
+        return commands  # the common case: nothing saturates
     scale = np.minimum(1.0, wheel_speed_max / np.maximum(peak, 1e-300))
     return commands * scale[..., None]
 
