@@ -1,0 +1,106 @@
+"""The ``ppo`` and ``residual_ppo`` controller presets (shipped pretrained models).
+
+``ppo(env_or_task)`` and ``residual_ppo(env_or_task)`` load the model shipped in
+``agents/pretrained/`` for the task's scenario (``<scenario>_<algo>.zip`` with its
+``.json``); ``model=<path>`` loads any model saved by ``formation-train`` instead. The
+benchmark finds both through the ``formation_env.controllers`` entry points.
+
+Loading a model unpickles Python code: load only files you trust (see
+:mod:`agents.controller`).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from formation_env.policy import get_task
+from agents.controller import LearnedController, ModelLoadError
+
+__all__ = ["PRETRAINED_DIR", "pretrained", "pretrained_path", "ppo", "residual_ppo"]
+
+PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
+"""Folder of the shipped models."""
+
+
+def pretrained() -> dict[tuple[str, str], Path]:
+    """The shipped models: ``(scenario, algo) -> path of the .zip``."""
+    out = {}
+    for path in sorted(PRETRAINED_DIR.glob("*.zip")):
+        for algo in ("residual_ppo", "ppo"):
+            suffix = "_" + algo
+            if path.stem.endswith(suffix):
+                out[(path.stem[: -len(suffix)], algo)] = path
+                break
+    return out
+
+
+def pretrained_path(scenario: str | None, algo: str) -> Path:
+    """Path of the shipped model for a scenario.
+
+    Raises:
+        ModelLoadError: none is shipped for it (the message lists the shipped ones and
+            how to train or pass one).
+    """
+    shipped = pretrained()
+    key = (scenario, algo)
+    if key not in shipped:
+        have = sorted(f"{s}" for s, a in shipped if a == algo)
+        raise ModelLoadError(
+            f"no pretrained {algo} model for scenario {scenario!r} (shipped: {have}); "
+            f"train one with `formation-train --scenario {scenario or '<name>'} --algo {algo}` "
+            f"and pass model=<run folder>/model.zip"
+        )
+    return shipped[key]
+
+
+def _build(algo: str, env_or_task: Any, model: str | os.PathLike | None, **params: Any):
+    task = get_task(env_or_task)
+    path = model if model is not None else pretrained_path(task.scenario, algo)
+    controller = LearnedController(task, path, **params)
+    if controller.algo != algo:
+        raise ModelLoadError(
+            f"model {path} is a {controller.algo} model, not {algo}; use the "
+            f"{controller.algo!r} controller for it"
+        )
+    return controller
+
+
+def ppo(env_or_task: Any, model: str | os.PathLike | None = None, **params: Any) -> LearnedController:
+    """PPO from scratch with parameter sharing (the shipped model of the scenario).
+
+    Args:
+        env_or_task: an env of ``formation_env`` (any shell) or its ``TaskInfo``.
+        model: path to a ``.zip`` saved by ``formation-train`` (default: the shipped
+            model for the task's scenario).
+        **params: ``name`` (table label) or ``device`` of
+            :class:`~agents.controller.LearnedController`.
+
+    Returns:
+        A deterministic controller.
+
+    Raises:
+        ModelLoadError: no shipped model for the scenario, or a missing/corrupt file.
+    """
+    return _build("ppo", env_or_task, model, **params)
+
+
+def residual_ppo(
+    env_or_task: Any, model: str | os.PathLike | None = None, **params: Any
+) -> LearnedController:
+    """Vector field plus a learned bounded residual (the shipped model of the scenario).
+
+    Args:
+        env_or_task: an env of ``formation_env`` (any shell) or its ``TaskInfo``.
+        model: path to a ``.zip`` saved by ``formation-train --algo residual_ppo``
+            (default: the shipped model for the task's scenario).
+        **params: ``name`` or ``device`` of :class:`~agents.controller.LearnedController`.
+
+    Returns:
+        A deterministic controller.
+
+    Raises:
+        ModelLoadError: no shipped model for the scenario, or a missing/corrupt file.
+    """
+    return _build("residual_ppo", env_or_task, model, **params)

@@ -1,0 +1,330 @@
+"""Learned agents: the SB3 VecEnv adapter, training, saving/loading, shipped models."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("stable_baselines3")
+
+import torch  # noqa: E402
+from stable_baselines3 import PPO  # noqa: E402
+from stable_baselines3.common.env_checker import check_env  # noqa: E402
+from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
+from stable_baselines3.common.vec_env import VecCheckNan, VecMonitor  # noqa: E402
+
+import formation_env  # noqa: E402
+from formation_env.policy import BatchController  # noqa: E402
+from agents.controller import LearnedController, ModelLoadError, load_model  # noqa: E402
+from agents.presets import pretrained, ppo, residual_ppo  # noqa: E402
+from agents.train import TrainConfig, main, make_config, train  # noqa: E402
+from agents.vec_env import FormationVecEnv  # noqa: E402
+
+torch.set_num_threads(1)
+
+
+class StandInBase(BatchController):
+    """A test-only proportional law read through the layout: ``clip(e / d)``."""
+
+    name = "stand_in"
+
+    def act_batch(self, observations: np.ndarray) -> np.ndarray:
+        error = self.layout.get(observations, "formation_error")
+        return np.clip(error / self.task.d, -1.0, 1.0).astype(np.float32)
+
+
+def tiny_config(tmp_path, **overrides) -> TrainConfig:
+    """A training run of a few hundred robot-steps."""
+    kwargs = dict(
+        total_timesteps=512,
+        num_teams=4,
+        n_steps=32,
+        batch_size=128,
+        n_epochs=1,
+        eval_every=256,
+        eval_episodes=2,
+        final_episodes=2,
+        checkpoint_every=256,
+        progress_bar=False,
+        tensorboard=False,
+        out=str(tmp_path),
+        env_kwargs={"max_cycles": 40},
+    )
+    kwargs.update(overrides)
+    return make_config(kwargs.pop("scenario", "pair"), kwargs.pop("algo", "ppo"), **kwargs)
+
+
+# --------------------------------------------------------------------------- VecEnv
+@pytest.mark.parametrize("scenario", ["pair", "triangle"])
+def test_vec_env_steps_the_same_trajectories_as_the_core(scenario):
+    kwargs = {"scenario": scenario, "max_cycles": 30}
+    adapter = FormationVecEnv(3, **kwargs)
+    core = formation_env.vector_env(3, **kwargs)
+    n = core.n_agents
+    adapter.seed(11)
+    obs_a = adapter.reset()
+    obs_c, _ = core.reset(seed=11)
+    np.testing.assert_array_equal(obs_a, obs_c.reshape(-1, core.obs_dim))
+    rng = np.random.default_rng(0)
+    finished = 0
+    for _ in range(100):  # several episodes: autoresets included
+        actions = rng.uniform(-1.2, 1.2, (3 * n, 2)).astype(np.float32)
+        obs_a, rew_a, done_a, infos = adapter.step(actions)
+        obs_c, rew_c, term, trunc, info_c = core.step(actions.reshape(3, n, 2))
+        np.testing.assert_array_equal(obs_a, obs_c.reshape(-1, core.obs_dim))
+        np.testing.assert_allclose(rew_a, rew_c.reshape(-1), rtol=1e-6)
+        np.testing.assert_array_equal(done_a, (term | trunc).reshape(-1))
+        assert len(infos) == 3 * n
+        for k in np.flatnonzero(done_a):
+            b, i = divmod(k, n)
+            np.testing.assert_array_equal(infos[k]["terminal_observation"], info_c["final_obs"][b, i])
+            assert infos[k]["TimeLimit.truncated"] == bool(trunc[b, 0] and not term[b, 0])
+            assert infos[k]["episode"]["l"] == info_c["episode"]["length"][b]
+            finished += 1
+    assert finished >= 3 * n * 3
+
+
+def test_vec_env_passes_sb3_checks():
+    env = FormationVecEnv(4, scenario="triangle", max_cycles=20)
+    assert env.num_envs == 12
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    assert env.observation_space.dtype == np.float32
+    assert env.seed(3) == [3, 3, 3, 4, 4, 4, 5, 5, 5, 6, 6, 6]
+    wrapped = VecMonitor(VecCheckNan(env, raise_exception=True))
+    obs = wrapped.reset()
+    assert obs.shape == (12, env.observation_space.shape[0]) and obs.dtype == np.float32
+    assert env.observation_space.contains(obs[0])
+    episodes = 0
+    for _ in range(45):
+        obs, rewards, dones, infos = wrapped.step(np.zeros((12, 2), np.float32))
+        assert rewards.shape == (12,) and dones.shape == (12,) and dones.dtype == bool
+        episodes += sum("formation_episode" in info for info in infos)
+    assert episodes == 2 * 4  # two episodes of four teams, counted once per team
+    assert env.env_is_wrapped(gym.Wrapper) == [False] * 12
+    assert env.get_attr("n_agents", [0, 1]) == [3, 3]
+    assert env.env_method("seeds", indices=[0])[0][:1] == [3]
+    model = PPO("MlpPolicy", wrapped, n_steps=16, batch_size=48, n_epochs=1, device="cpu")
+    model.learn(64)
+    mean, _ = evaluate_policy(model, wrapped, n_eval_episodes=2, warn=False)
+    assert np.isfinite(mean)
+
+
+def test_centralised_gym_env_checks_and_trains_with_make_vec_env():
+    check_env(gym.make("formation_env/Pair-v0").unwrapped)
+    venv = make_vec_env("formation_env/Pair-v0", n_envs=2, env_kwargs={"max_cycles": 20})
+    model = PPO("MlpPolicy", venv, n_steps=32, batch_size=32, n_epochs=1, device="cpu")
+    model.learn(64)
+
+
+def test_residual_vec_env_adds_the_bounded_residual():
+    task = formation_env.vector_env(1, scenario="triangle").task
+    base = StandInBase(task)
+    env = FormationVecEnv(2, base=base, residual_scale=0.3, scenario="triangle", max_cycles=25)
+    core = formation_env.vector_env(2, scenario="triangle", max_cycles=25)
+    env.seed(5)
+    obs = env.reset()
+    core_obs, _ = core.reset(seed=5)
+    dim = core.obs_dim
+    assert obs.shape == (6, dim + 2)
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        base_actions = base.act_batch(core_obs)
+        np.testing.assert_allclose(obs[:, dim:], base_actions.reshape(-1, 2), atol=1e-6)
+        residual = rng.uniform(-2, 2, (6, 2)).astype(np.float32)
+        expected = np.clip(base_actions + 0.3 * np.clip(residual, -1, 1).reshape(2, 3, 2), -1, 1)
+        obs, rewards, dones, infos = env.step(residual)
+        core_obs, core_rew, *_ = core.step(expected.astype(np.float32))
+        np.testing.assert_allclose(obs[:, :dim], core_obs.reshape(-1, dim), atol=1e-6)
+        for k in np.flatnonzero(dones):
+            assert infos[k]["terminal_observation"].shape == (dim + 2,)
+
+
+def test_residual_uses_the_vector_field_base():
+    pytest.importorskip("baselines.presets")
+    from agents.residual import make_base
+
+    env = formation_env.vector_env(2, scenario="pair")
+    obs, _ = env.reset(seed=0)
+    base = make_base(env)
+    np.testing.assert_array_equal(base.act_batch(obs), base.act_batch(obs))
+    assert base.name == "vector_field"
+
+
+# ---------------------------------------------------------------- train, save, load
+def test_training_runs_and_the_model_round_trips(tmp_path):
+    result = train(tiny_config(tmp_path))
+    run = tmp_path / "pair__ppo__0"
+    for name in ("model.zip", "model.json", "last_model.zip", "config.json", "evaluations.jsonl"):
+        assert (run / name).is_file(), name
+    meta = json.loads((run / "model.json").read_text())
+    assert meta["algo"] == "ppo" and meta["n_agents"] == 2
+    for key in ("success_rate", "collision_rate", "violation_rate"):
+        assert 0.0 <= meta["evaluation"][key] <= 1.0
+        assert 0.0 <= meta["evaluation_vector_field"][key] <= 1.0
+    assert 0.0 < meta["env_share"] < 1.0
+    rows = [json.loads(line) for line in (run / "evaluations.jsonl").read_text().splitlines()]
+    assert [r["timesteps"] for r in rows][:2] == [256, 512]
+    assert "vector_field" in rows[0]
+    assert meta["command"].startswith("formation-train --scenario pair --algo ppo")
+
+    env = formation_env.parallel_env(scenario="pair")
+    controller = LearnedController(env, result.model_path)
+    obs, _ = env.reset(seed=3)
+    batch = np.stack([obs[a] for a in env.agents])[None]
+    actions = controller.act_batch(batch)
+    assert actions.shape == (1, 2, 2) and actions.dtype == np.float32
+    assert np.all(np.abs(actions) <= 1.0)
+    # The same weights loaded by SB3 give the same deterministic actions.
+    model, _ = load_model(result.model_path)
+    direct, _ = model.predict(batch[0], deterministic=True)
+    np.testing.assert_allclose(actions[0], np.clip(direct, -1, 1), atol=1e-6)
+    again = LearnedController(env, result.model_path).act(obs)
+    for i, agent in enumerate(env.agents):
+        np.testing.assert_array_equal(again[agent], actions[0, i])
+
+
+def test_residual_training_runs(tmp_path):
+    pytest.importorskip("baselines.presets")
+    result = train(tiny_config(tmp_path, scenario="triangle", algo="residual_ppo", total_timesteps=384))
+    meta = result.metadata
+    assert meta["algo"] == "residual_ppo" and meta["base"] == "vector_field"
+    controller = residual_ppo(formation_env.vector_env(1, scenario="triangle"), model=result.model_path)
+    obs, _ = formation_env.vector_env(3, scenario="triangle").reset(seed=0)
+    np.testing.assert_array_equal(controller.act_batch(obs), controller.act_batch(obs))
+    with pytest.raises(ModelLoadError, match="residual_ppo model, not ppo"):
+        ppo(formation_env.vector_env(1, scenario="triangle"), model=result.model_path)
+
+
+def test_resume_continues_from_the_checkpoint(tmp_path):
+    first = train(tiny_config(tmp_path, total_timesteps=256))
+    assert first.model.num_timesteps == 256
+    assert (tmp_path / "pair__ppo__0" / "checkpoints" / "ckpt_256.zip").is_file()
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(tiny_config(tmp_path, total_timesteps=768))
+    resumed = train(tiny_config(tmp_path, total_timesteps=768, resume=True))
+    # 256 from the checkpoint + 512 more; a restart from scratch would stop at 768 - 256.
+    assert resumed.model.num_timesteps == 768
+    rows = (tmp_path / "pair__ppo__0" / "evaluations.jsonl").read_text().splitlines()
+    assert [json.loads(r)["timesteps"] for r in rows] == [256, 512, 768]
+
+
+def test_interrupt_writes_a_checkpoint_and_resume_finishes(tmp_path, monkeypatch):
+    calls = {"n": 0}
+    original = FormationVecEnv.step_wait
+
+    def flaky(self):
+        calls["n"] += 1
+        if calls["n"] == 100:
+            raise KeyboardInterrupt
+        return original(self)
+
+    monkeypatch.setattr(FormationVecEnv, "step_wait", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_config(tmp_path, total_timesteps=1024, checkpoint_every=10_000))
+    ckpts = list((tmp_path / "pair__ppo__0" / "checkpoints").glob("ckpt_*.zip"))
+    assert len(ckpts) == 1
+    monkeypatch.setattr(FormationVecEnv, "step_wait", original)
+    result = train(tiny_config(tmp_path, total_timesteps=1024, resume=True))
+    assert result.model.num_timesteps >= 1024
+
+
+def test_cli_trains_and_exports(tmp_path, capsys):
+    code = main([
+        "--scenario", "pair", "--total-timesteps", "256", "--num-teams", "4",
+        "--n-steps", "32", "--batch-size", "128", "--n-epochs", "1", "--eval-every", "0",
+        "--eval-episodes", "2", "--final-episodes", "2", "--no-progress-bar",
+        "--no-tensorboard", "--env-kwargs", '{"max_cycles": 40}', "--out", str(tmp_path),
+        "--export", str(tmp_path / "shipped"),
+    ])
+    assert code == 0
+    assert "pair ppo: success" in capsys.readouterr().out
+    assert (tmp_path / "shipped" / "pair_ppo.zip").is_file()
+    assert (tmp_path / "shipped" / "pair_ppo.json").is_file()
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    assert main(["--algo", "dqn"]) == 2
+
+
+def test_presets_merge_overrides():
+    cfg = make_config("triangle", "residual_ppo", env_kwargs={"max_cycles": 10}, seed=3)
+    assert cfg.env_kwargs["max_cycles"] == 10 and cfg.env_kwargs["dt"] == 0.05
+    assert cfg.seed == 3
+    with pytest.raises(ValueError, match="unknown TrainConfig field"):
+        make_config("pair", "ppo", learning_rat=1.0)
+    with pytest.raises(ValueError, match="algo"):
+        TrainConfig(algo="sac")
+
+
+# ------------------------------------------------------------------ errors on loading
+def test_missing_and_corrupt_model_files_get_clear_errors(tmp_path):
+    task = formation_env.vector_env(1, scenario="pair").task
+    missing = tmp_path / "nothing.zip"
+    with pytest.raises(ModelLoadError, match="no model file at .*nothing.zip.*formation-train"):
+        LearnedController(task, missing)
+    corrupt = tmp_path / "broken.zip"
+    corrupt.write_bytes(b"this is not a zip file")
+    with pytest.raises(ModelLoadError, match="no metadata file"):
+        LearnedController(task, corrupt)
+    corrupt.with_suffix(".json").write_text(json.dumps({"algo": "ppo", "n_agents": 2}))
+    with pytest.raises(ModelLoadError, match="cannot load model .*broken.zip.*corrupt"):
+        LearnedController(task, corrupt)
+    corrupt.with_suffix(".json").write_text("{not json")
+    with pytest.raises(ModelLoadError, match="cannot read model metadata .*broken.json"):
+        LearnedController(task, corrupt)
+    with pytest.raises(ModelLoadError, match="no pretrained ppo model for scenario 'crowd30'"):
+        ppo(formation_env.vector_env(1, scenario="crowd30"))
+
+
+# ------------------------------------------------------------------- shipped models
+SHIPPED = [("pair", "ppo"), ("triangle", "ppo"), ("triangle", "residual_ppo")]
+
+
+def test_the_required_models_are_shipped():
+    assert set(SHIPPED) <= set(pretrained())
+
+
+@pytest.mark.parametrize(("scenario", "algo"), SHIPPED)
+def test_shipped_models_load_and_act_deterministically(scenario, algo):
+    factory = {"ppo": ppo, "residual_ppo": residual_ppo}[algo]
+    env = formation_env.parallel_env(scenario=scenario)
+    controller = factory(env)
+    assert controller.name == algo and controller.metadata["scenario"] == scenario
+    obs, _ = env.reset(seed=0)
+    first = controller.act(obs)
+    assert set(first) == set(env.agents)
+    for _ in range(20):
+        actions = controller.act(obs)
+        obs, *_ = env.step(actions)
+    again = factory(env)
+    obs, _ = env.reset(seed=0)
+    second = again.act(obs)
+    for agent in env.agents:
+        np.testing.assert_array_equal(first[agent], second[agent])
+    # Batched and SB3-style forms on the other shells.
+    vec = formation_env.vector_env(4, scenario=scenario)
+    batch, _ = vec.reset(seed=0)
+    out = controller.act_batch(batch)
+    assert out.shape == (4, env.num_agents, 2) and np.all(np.abs(out) <= 1)
+    np.testing.assert_array_equal(out, controller.act_batch(batch))
+    gym_env = gym.make(formation_env.gym_id(scenario))
+    joint, _ = gym_env.reset(seed=0)
+    action, state = controller.predict(joint, deterministic=True)
+    assert action.shape == gym_env.action_space.shape and state is None
+    np.testing.assert_array_equal(action, out[0].ravel())
+
+
+def test_learned_controllers_are_found_by_name():
+    from formation_env.policy import available_controllers, load_controller
+
+    if "ppo" not in available_controllers():
+        pytest.skip("entry points not installed (pip install -e .)")
+    env = formation_env.vector_env(1, scenario="pair")
+    assert load_controller("ppo", env).name == "ppo"
+    with pytest.raises(ModelLoadError, match="trained for 3 robots"):
+        ppo(env, model=pretrained()[("triangle", "ppo")])
