@@ -13,14 +13,17 @@ unicycles (eq. (21) of the paper makes them single integrators, ``alpha_i' = u_i
   ``-2 (alpha_i - alpha_j)^T u_i <= (gamma / 2) h_ij``.
 - Robot ``i`` solves ``min ||u_i - u_nom||^2`` subject to its constraints
   (:func:`cbf_filter`). In the plane the minimiser has at most two active constraints; a
-  closed form covers no or one active constraint (exact, vectorised), the remaining robots
-  go to the DAQP active-set solver (Arnstrom, Bemporad and Axehill, IEEE TAC 2022).
+  closed form covers no or one active constraint (exact, vectorised), the remaining
+  robots go to the DAQP active-set solver (Arnstrom, Bemporad and Axehill, IEEE TAC
+  2022).
 
 Because ``u = 0`` satisfies every constraint while the robots are outside each other's
 circles, the feasible set contains the origin and the filter never lengthens the nominal
-input: the output keeps ``||u|| <= mu``. Inside a circle (``h < 0``, possible only after a
-violation) constraints may conflict; then the right-hand sides are clipped at zero
-("do not get any closer"), which is always feasible.
+input: the output keeps ``||u|| <= mu``. Inside a circle (``h < 0``, possible only after
+a violation) the barrier demands an escape speed that may exceed ``mu`` (the output is
+then scaled back to ``mu``, direction kept), and constraints may conflict; then the
+right-hand sides are clipped at zero ("do not get any closer"), which is always
+feasible.
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ class CBFParams:
     d: float | None = None
     """[m] d: safety radius of the barriers; None takes the task's ``d``."""
     margin: float = 0.0
-    """[m] margin: added to the safety radius, absorbs sampling (0 keeps the paper's d)."""
+    """[m] margin: added to the safety radius to absorb sampling (0: the task's d)."""
 
     def __post_init__(self) -> None:
         for name in ("k", "gamma", "mu"):
@@ -93,9 +96,9 @@ def project_qp(
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """Solve ``min ||u - u_nom||^2 s.t. a_j^T u <= b_j`` for a batch of planar problems.
 
-    Exact closed form when at most one constraint is active (the usual case), DAQP for the
-    rest. A problem whose constraints conflict is solved again with ``b`` clipped at zero
-    (``u = 0`` is then feasible).
+    Exact closed form when at most one constraint is active (the usual case), DAQP for
+    the rest. A problem whose constraints conflict is solved again with ``b`` clipped at
+    zero (``u = 0`` is then feasible).
 
     Args:
         u_nom: ``(..., 2)`` nominal inputs.
@@ -103,9 +106,9 @@ def project_qp(
         b: ``(..., m)`` bounds.
 
     Returns:
-        ``(u, how)``: ``u`` ``(..., 2)`` the minimisers; ``how`` ``(...)`` records the path:
-        0 nominal kept, 1 one active constraint (closed form), 2 DAQP, 3 DAQP with clipped
-        bounds.
+        ``(u, how)``: ``u`` ``(..., 2)`` the minimisers; ``how`` ``(...)`` records the
+        path: 0 nominal kept, 1 one active constraint (closed form), 2 DAQP, 3 DAQP
+        with clipped bounds.
     """
     u_nom = np.asarray(u_nom, np.float64)
     a = np.asarray(a, np.float64)
@@ -131,7 +134,9 @@ def project_qp(
         feasible = np.all(cand_slack <= _FEAS_TOL * scale[todo][:, None, :], axis=-1)
         feasible &= st > 0.0
         # Among feasible one-constraint projections the nearest is the QP's minimiser.
-        dist = np.where(feasible, step * step * np.einsum("pmk,pmk->pm", at, at), np.inf)
+        dist = np.where(
+            feasible, step * step * np.einsum("pmk,pmk->pm", at, at), np.inf
+        )
         best = np.argmin(dist, axis=-1)
         ok = np.isfinite(dist[np.arange(todo.size), best])
         u[todo[ok]] = cand[np.nonzero(ok)[0], best[ok]]
@@ -149,7 +154,7 @@ def _daqp(
     h = np.eye(2)
     lower = np.full(b.shape, -1e30)
     sense = np.zeros(b.shape, np.int32)
-    # DAQP needs writable C-contiguous buffers (the batch arrays may be broadcast views).
+    # DAQP needs writable C-contiguous buffers; the batch arrays may be broadcast views.
     a = np.array(a, np.float64, order="C")
     b = np.array(b, np.float64)
     f = -np.array(u_nom, np.float64)
@@ -173,7 +178,8 @@ def cbf_filter(
 
     Args:
         u_nom: ``(..., 2)`` [m/s] nominal front-point velocity.
-        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` of every other robot.
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` of every other
+            robot.
         desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
         d: [m] safety radius.
         gamma: [1/s] class-K gain.
@@ -207,10 +213,14 @@ def cbf_control(
     u_nom = normalise(
         params.k * np.asarray(formation_error, np.float64), params.mu, params.eps_n
     )
-    return cbf_filter(
+    u = cbf_filter(
         u_nom,
         relative_positions,
         desired_relative_positions,
         d + params.margin,
         params.gamma,
     )
+    # Inside a circle the barrier asks for an escape speed that grows as 1 / r; keep its
+    # direction but not more than mu (outside, the filter never exceeds ||u_nom|| < mu).
+    speed = np.sqrt(np.einsum("...k,...k->...", u, u))
+    return u * np.minimum(1.0, params.mu / np.maximum(speed, 1e-300))[..., None]

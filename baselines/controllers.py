@@ -1,13 +1,14 @@
 """The analytic laws as controllers of the shared protocol (:class:`BatchController`).
 
 Each controller decodes *its own robot's* observation through the env's named layout
-(the paper's law is decentralised: robot ``i`` uses its formation error, the other robots'
-relative front points and its desired relative positions, nothing global), evaluates a pure
-law of :mod:`baselines.vector_field`, :mod:`baselines.khatib` or :mod:`baselines.cbf` on
-the whole batch at once, and converts the front-point velocity into the env's actions with
-:func:`formation_env.kinematics.front_point_velocity_to_action` (``A^-1(th)`` of eq. (22)
-for ``action_type="unicycle"``, a division by ``u_max`` for front-point actions). No state,
-no randomness: the same observations always give the same actions.
+(the paper's law is decentralised: robot ``i`` uses its formation error, the other
+robots' relative front points and its desired relative positions, nothing global),
+evaluates a pure law of :mod:`baselines.vector_field`, :mod:`baselines.khatib` or
+:mod:`baselines.cbf` on the whole batch at once, and converts the front-point velocity
+into the env's actions with
+:func:`formation_env.kinematics.front_point_velocity_to_action` (``A^-1(th)`` of eq.
+(22) for ``action_type="unicycle"``, a division by ``u_max`` for front-point actions).
+No state, no randomness: the same observations always give the same actions.
 """
 
 from __future__ import annotations
@@ -50,7 +51,8 @@ def make_params(cls: type, base: Any = None, **overrides: Any) -> Any:
     unknown = sorted(set(overrides) - set(names))
     if unknown:
         raise ValueError(
-            f"unknown parameter(s) {unknown} for {cls.__name__}; valid names are {names}"
+            f"unknown parameter(s) {unknown} for {cls.__name__}; "
+            f"valid names are {names}"
         )
     base = cls() if base is None else base
     return dataclasses.replace(base, **overrides)
@@ -78,6 +80,18 @@ class LawController(BatchController):
             )
         self.law_params = params
         self.name = name or type(self).__name__
+        self.n_agents = self.task.n_agents
+        self.obs_dim = self.task.obs_dim
+        # The layout's named slices, resolved once: decoding is on the hot path.
+        self._fields = {
+            key: (self.layout.slices[key], self.layout.fields[key])
+            for key in (
+                "heading",
+                "formation_error",
+                "relative_positions",
+                "desired_relative_positions",
+            )
+        }
         self.d = float(params.d) if params.d is not None else float(self.task.d)
         self.params = dataclasses.asdict(params) | {"d_used": self.d}
 
@@ -87,30 +101,38 @@ class LawController(BatchController):
         """Front-point velocity ``(..., 2)`` [m/s] from decoded observation fields."""
         raise NotImplementedError
 
+    def field(self, observations: np.ndarray, name: str) -> np.ndarray:
+        """One named observation field, float64, for observations ``(..., obs_dim)``.
+
+        Same result as ``task.layout.get(observations, name)``.
+        """
+        index, shape = self._fields[name]
+        obs = observations[..., index]
+        return obs.reshape(obs.shape[:-1] + shape).astype(np.float64)
+
     def front_point_velocity(self, observations: np.ndarray) -> np.ndarray:
-        """Decode observations ``(..., n, obs_dim)`` and return ``u`` ``(..., n, 2)`` [m/s]."""
+        """Front-point velocities ``(..., n, 2)`` [m/s] from observations."""
         obs = np.asarray(observations)
-        get = self.layout.get
-        fe = get(obs, "formation_error").astype(np.float64)
-        rel = get(obs, "relative_positions").astype(np.float64)
-        des = get(obs, "desired_relative_positions").astype(np.float64)
+        fe = self.field(obs, "formation_error")
+        rel = self.field(obs, "relative_positions")
+        des = self.field(obs, "desired_relative_positions")
         return self.velocity(fe, rel, des)
 
     def act_batch(self, observations: np.ndarray) -> np.ndarray:
-        """Actions ``(num_envs, n, 2)`` float32 for observations ``(num_envs, n, obs_dim)``."""
+        """Actions ``(B, n, 2)`` float32 for observations ``(B, n, obs_dim)``."""
         obs = np.asarray(observations)
-        if obs.ndim < 2 or obs.shape[-2:] != (self.task.n_agents, self.task.obs_dim):
+        if obs.ndim < 2 or obs.shape[-2:] != (self.n_agents, self.obs_dim):
             raise ValueError(
-                f"observations must have shape (num_envs, {self.task.n_agents}, "
-                f"{self.task.obs_dim}), got {obs.shape}"
+                f"observations must have shape (num_envs, {self.n_agents}, "
+                f"{self.obs_dim}), got {obs.shape}"
             )
         u = self.front_point_velocity(obs)
-        heading = self.layout.get(obs, "heading").astype(np.float64)
+        heading = self.field(obs, "heading")
         return front_point_velocity_to_action(u, heading, self.task)
 
 
 class VectorFieldController(LawController):
-    """The paper's vector field, eqs. (9), (10), (22) (:mod:`baselines.vector_field`)."""
+    """The paper's vector field, eqs. (9), (10), (22) (see ``vector_field``)."""
 
     params_class = VectorFieldParams
 
@@ -118,7 +140,9 @@ class VectorFieldController(LawController):
         self, formation_error: np.ndarray, rel: np.ndarray, desired: np.ndarray
     ) -> np.ndarray:
         """See :func:`baselines.vector_field.vector_field_control`."""
-        return vector_field_control(formation_error, rel, desired, self.law_params, self.d)
+        return vector_field_control(
+            formation_error, rel, desired, self.law_params, self.d
+        )
 
 
 class KhatibController(LawController):

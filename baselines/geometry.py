@@ -2,10 +2,10 @@
 
 Every law in :mod:`baselines` works on the *front points* ``alpha_i`` of eq. (20) of
 Hernandez-Martinez and Aranda-Bricaire, "Collision Avoidance in Formation Control using
-Discontinuous Vector Fields" (IFAC, 2012), or on the positions ``z_i`` of the point robots
-of eq. (1): the dynamics (21) under ``[v, w] = A^-1(th) u`` is ``alpha_i' = u_i``, so the
-same array functions serve both. Arrays are batch-first: any leading axes, then the robot's
-other robots ``(m, 2)``, then the plane.
+Discontinuous Vector Fields" (IFAC, 2012), or on the positions ``z_i`` of the point
+robots of eq. (1): the dynamics (21) under ``[v, w] = A^-1(th) u`` is ``alpha_i' =
+u_i``, so the same array functions serve both. Arrays are batch-first: any leading axes,
+then the robot's other robots ``(m, 2)``, then the plane.
 """
 
 from __future__ import annotations
@@ -24,23 +24,26 @@ def separations(
     desired_relative_positions: ArrayLike,
     radius: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Vectors ``alpha_i - alpha_j`` and squared distances, finite for coincident robots.
+    """Vectors ``alpha_i - alpha_j`` and squared lengths, finite when robots coincide.
 
-    When two front points coincide, ``alpha_i - alpha_j`` has no direction, yet every law
-    divides by its length. Such a pair (closer than ``COINCIDENT_FRACTION * radius``) is
-    replaced by a vector of that floor length pointing along ``-c_ij``, the *desired*
-    ``alpha_i - alpha_j``. Because ``c_ji = -c_ij``, the two robots of the pair pick
-    opposite directions and separate, deterministically and without any randomness. If the
-    desired vector is zero too (two robots sharing a slot), the world x axis is used.
+    When two front points coincide, ``alpha_i - alpha_j`` has no direction, yet every
+    law divides by its length. Such a pair (closer than ``COINCIDENT_FRACTION *
+    radius``) is replaced by a vector of that floor length pointing along ``-c_ij``, the
+    *desired* ``alpha_i - alpha_j``. Because ``c_ji = -c_ij``, the two robots of the
+    pair pick opposite directions and separate, deterministically and without any
+    randomness. If the desired vector is zero too (two robots sharing a slot), the world
+    x axis is used.
 
     Args:
-        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` for the other robots.
-        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``, desired ``alpha_j - alpha_i``.
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` for the other
+            robots.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``, desired ``alpha_j -
+            alpha_i``.
         radius: [m] the law's repulsion (or safety) radius; sets the coincidence floor.
 
     Returns:
-        ``(e, r2)``: ``e`` ``(..., m, 2)`` [m] is ``alpha_i - alpha_j`` (floored), ``r2``
-        ``(..., m)`` [m^2] its squared length.
+        ``(e, r2)``: ``e`` ``(..., m, 2)`` [m] is ``alpha_i - alpha_j`` (floored),
+        ``r2`` ``(..., m)`` [m^2] its squared length.
     """
     e = -np.asarray(relative_positions, dtype=np.float64)
     r2 = np.einsum("...k,...k->...", e, e)
@@ -69,7 +72,7 @@ def normalise(field: ArrayLike, mu: float, eps_n: float) -> NDArray[np.float64]:
     Args:
         field: ``(..., 2)`` [m/s] composite field ``F_i``.
         mu: [m/s] mu, the speed reached for large ``||F||``.
-        eps_n: [m^2/s^2] eps_n, regulariser; below ``sqrt(eps_n)`` the law is linear in F.
+        eps_n: [m^2/s^2] eps_n, regulariser; the law is linear in F below its root.
 
     Returns:
         ``(..., 2)`` [m/s] normalised front-point velocity.

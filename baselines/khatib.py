@@ -1,30 +1,31 @@
-"""Artificial potential fields with Khatib's repulsive potential, eqs. (3)-(8) of the paper.
+"""Potential fields with Khatib's repulsive potential, eqs. (3)-(8) of the paper.
 
 Hernandez-Martinez, E. G. and Aranda-Bricaire, E., "Collision Avoidance in Formation
-Control using Discontinuous Vector Fields", IFAC Proceedings Volumes 45(22), 2012, Sec. 2;
-the repulsive potential is Khatib's (Khatib 1986, via Rimon and Koditschek 1992).
+Control using Discontinuous Vector Fields", IFAC Proceedings Volumes 45(22), 2012, Sec.
+2; the repulsive potential is Khatib's (Khatib 1986, via Rimon and Koditschek 1992).
 
 Robot ``i`` descends its own potential (decentralised, eq. (5)):
 
 - attraction, eq. (3): ``gamma_i = ||alpha_i - alpha_i^*||^2``; this module uses
-  ``(k / 2) gamma_i`` so the attractive velocity is ``k phi_i``, the same node the vector
-  field uses (and the ``-k (p - h_21)`` of eq. (8));
+  ``(k / 2) gamma_i`` so the attractive velocity is ``k phi_i``, the same node the
+  vector field uses (and the ``-k (p - h_21)`` of eq. (8));
 - repulsion, eq. (6): ``psi_ij = eta (1 / r_ij^2 - 1 / d^2)^2`` for ``r_ij <= d``;
 - ``variant="gradient"`` (default): the true negative gradient of (6),
   ``-grad_i psi_ij = 4 eta (1 / r^2 - 1 / d^2) (alpha_i - alpha_j) / r^4``;
 - ``variant="printed"``: the term as printed in eq. (8),
-  ``eta (1 / r^2 - 1 / d^2)^2 (alpha_i - alpha_j) / r^4``, which is *not* the gradient of
-  (6) (the bracket is squared and the factor 4 is missing);
+  ``eta (1 / r^2 - 1 / d^2)^2 (alpha_i - alpha_j) / r^4``, which is *not* the gradient
+  of (6) (the bracket is squared and the factor 4 is missing);
 - the Sec. 5 normalisation ``mu F / sqrt(||F||^2 + eps_n)`` so speeds compare with the
   vector field.
 
-Gain scaling. ``eta`` has units (m^6/s for the gradient, m^8/s for the printed term) and the
-paper's ``eta = 1000`` belongs to Fig. 1, where ``d = ||c_21|| = 3 sqrt(2) m`` and
-``k = 1 1/s``. Scaling lengths by ``L`` multiplies the attraction by ``L`` and the repulsion
-by ``L^-5`` (``L^-7`` printed), so the field keeps its shape in units of ``d`` when
-``eta_phys = eta (k / 1 s^-1) (d / 3 sqrt(2) m)^p`` with ``p = 6`` (``8`` printed). With
-``scale_to_task=True`` (default) ``eta`` is read at the paper's scale and rescaled this way
-(:func:`physical_eta`): ``eta = 1000`` on a ``d = 0.198 m`` task draws Fig. 1 shrunk.
+Gain scaling. ``eta`` has units (m^6/s for the gradient, m^8/s for the printed term) and
+the paper's ``eta = 1000`` belongs to Fig. 1, where ``d = ||c_21|| = 3 sqrt(2) m`` and
+``k = 1 1/s``. Scaling lengths by ``L`` multiplies the attraction by ``L`` and the
+repulsion by ``L^-5`` (``L^-7`` printed), so the field keeps its shape in units of ``d``
+when ``eta_phys = eta (k / 1 s^-1) (d / 3 sqrt(2) m)^p`` with ``p = 6`` (``8`` printed).
+With ``scale_to_task=True`` (default) ``eta`` is read at the paper's scale and rescaled
+this way (:func:`physical_eta`): ``eta = 1000`` on a ``d = 0.198 m`` task draws Fig. 1
+shrunk.
 """
 
 from __future__ import annotations
@@ -58,14 +59,14 @@ _EXPONENT = {"gradient": 6, "printed": 8}
 
 @dataclass(frozen=True)
 class KhatibParams:
-    """Gains of the potential-field law, eqs. (3)-(8). Defaults: the paper's Fig. 1 eta."""
+    """Gains of the potential-field law, eqs. (3)-(8); eta is Fig. 1's by default."""
 
     k: float = 0.2
     """[1/s] k: attractive gain (velocity ``k phi_i``), the vector field's Exp. gain."""
     eta: float = 1000.0
-    """[-] eta: repulsive gain of eq. (6) at the paper's Fig. 1 scale (see module doc)."""
+    """[-] eta: repulsive gain of eq. (6) at the paper's Fig. 1 scale (module doc)."""
     variant: Literal["gradient", "printed"] = "gradient"
-    """[-] "gradient": the true gradient of (6); "printed": the term printed in eq. (8)."""
+    """[-] variant: "gradient" (true gradient of (6)) or "printed" (eq. (8))."""
     scale_to_task: bool = True
     """[-] rescale eta from Fig. 1 to the task's d and k; False: eta is physical."""
     mu: float = 0.1
@@ -112,7 +113,7 @@ def khatib_repulsion(
     eta: float,
     variant: str = "gradient",
 ) -> NDArray[np.float64]:
-    """Sum of the repulsive velocities over every robot closer than ``d``, eqs. (6), (8).
+    """Repulsive velocity summed over every robot closer than ``d``, eqs. (6), (8).
 
     Args:
         relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i``.
@@ -144,7 +145,7 @@ def khatib_field(
     params: KhatibParams,
     d: float,
 ) -> NDArray[np.float64]:
-    """Composite field ``k phi_i - sum_j grad_i psi_ij`` of eq. (5), before normalisation.
+    """Field ``k phi_i - sum_j grad_i psi_ij`` of eq. (5), before normalisation.
 
     Args:
         formation_error: ``(..., 2)`` [m] ``phi_i``.

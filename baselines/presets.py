@@ -1,18 +1,20 @@
-"""Named controller presets, the factories behind the ``formation_env.controllers`` names.
+"""Controller presets: the factories behind the ``formation_env.controllers`` names.
 
-Each factory is called as ``factory(env_or_task, **params)``: ``env_or_task`` is an env of
-``formation_env`` (any shell) or its ``TaskInfo``, and ``params`` override fields of the
-preset's parameter dataclass by name (an unknown name raises ``ValueError`` listing the
-valid ones).
+Each factory is called as ``factory(env_or_task, **params)``: ``env_or_task`` is an env
+of ``formation_env`` (any shell) or its ``TaskInfo``, and ``params`` override fields of
+the preset's parameter dataclass by name (an unknown name raises ``ValueError`` listing
+the valid ones).
 
-==================== =============================================================== ==========
-name                 law                                                             parameters
-==================== =============================================================== ==========
-``vector_field``     paper, Exp. 2: ``k = 0.2, eta = 1, epsilon = 6, mu = 0.1``      VectorFieldParams
-``vector_field_eps0`` paper, Exp. 1: as above with ``epsilon = 0`` (has the saddle)   VectorFieldParams
-``khatib``           gradient of eqs. (3) + (6), ``k = 0.2``, Fig. 1's ``eta = 1000`` KhatibParams
-``cbf``              attractive node + barrier-certificate QP, ``gamma = 2``           CBFParams
-==================== =============================================================== ==========
+Presets (parameter dataclass in brackets):
+
+- ``vector_field``: the paper's Exp. 2, ``k = 0.2, eta = 1, epsilon = 6, mu = 0.1,
+  eps_n = 1e-4`` (VectorFieldParams).
+- ``vector_field_eps0``: Exp. 1, as above with ``epsilon = 0``; keeps the saddle
+  (VectorFieldParams).
+- ``khatib``: true gradient of eqs. (3) + (6), ``k = 0.2`` and Fig. 1's ``eta = 1000``
+  rescaled to the task (KhatibParams).
+- ``khatib_printed``: as ``khatib`` with the repulsion printed in eq. (8).
+- ``cbf``: attractive node + barrier-certificate QP, ``gamma = 2`` (CBFParams).
 """
 
 from __future__ import annotations
@@ -40,7 +42,9 @@ __all__ = [
 
 PRESETS: dict[str, Any] = {
     "vector_field": VectorFieldParams(k=0.2, eta=1.0, epsilon=6.0, mu=0.1, eps_n=1e-4),
-    "vector_field_eps0": VectorFieldParams(k=0.2, eta=1.0, epsilon=0.0, mu=0.1, eps_n=1e-4),
+    "vector_field_eps0": VectorFieldParams(
+        k=0.2, eta=1.0, epsilon=0.0, mu=0.1, eps_n=1e-4
+    ),
     "khatib": KhatibParams(k=0.2, eta=1000.0, variant="gradient"),
     "khatib_printed": KhatibParams(k=0.2, eta=1000.0, variant="printed"),
     "cbf": CBFParams(k=0.2, gamma=2.0, mu=0.1, eps_n=1e-4),
@@ -53,7 +57,8 @@ def vector_field(env_or_task: Any, **params: Any) -> VectorFieldController:
 
     Args:
         env_or_task: env or ``TaskInfo``.
-        **params: overrides of :class:`~baselines.vector_field.VectorFieldParams` fields.
+        **params: overrides of :class:`~baselines.vector_field.VectorFieldParams`
+            fields.
 
     Returns:
         The controller.
@@ -67,7 +72,8 @@ def vector_field_eps0(env_or_task: Any, **params: Any) -> VectorFieldController:
 
     Args:
         env_or_task: env or ``TaskInfo``.
-        **params: overrides of :class:`~baselines.vector_field.VectorFieldParams` fields.
+        **params: overrides of :class:`~baselines.vector_field.VectorFieldParams`
+            fields.
 
     Returns:
         The controller.

@@ -3,16 +3,18 @@
 Hernandez-Martinez, E. G. and Aranda-Bricaire, E., "Collision Avoidance in Formation
 Control using Discontinuous Vector Fields", IFAC Proceedings Volumes 45(22), 2012.
 
-Equations, generalised from two robots to ``n`` robots with a formation graph (the paper's
-stated future work: attraction sums over graph neighbours, repulsion over every robot closer
-than the repulsion radius ``d``):
+Equations, generalised from two robots to ``n`` robots with a formation graph (the
+paper's stated future work: attraction sums over graph neighbours, repulsion over every
+robot closer than the repulsion radius ``d``):
 
-- attraction, Sec. 3: ``phi_i = sum_{j in N_i} ((alpha_j - alpha_i) - c_ij)``, the stable
-  node at the robot's slot (:func:`attractive_field`);
+- attraction, Sec. 3: ``phi_i = sum_{j in N_i} ((alpha_j - alpha_i) - c_ij)``, the
+  stable node at the robot's slot (:func:`attractive_field`);
 - repulsion, eq. (9) with Prop. 2's ``V``: ``beta_i = sum_j delta_ij V_ij R (alpha_i -
   alpha_j)``, ``V_ij = d^2 / r_ij^2 - 1 + epsilon``, ``delta_ij = [r_ij < d]``,
-  ``R = [[1, -1], [1, 1]]`` a counter-clockwise unstable focus (:func:`repulsive_field`);
-- the composite field, eq. (10): ``F_i = k phi_i + eta beta_i`` (:func:`composite_field`);
+  ``R = [[1, -1], [1, 1]]`` a counter-clockwise unstable focus
+  (:func:`repulsive_field`);
+- the composite field, eq. (10): ``F_i = k phi_i + eta beta_i``
+  (:func:`composite_field`);
 - eq. (22) and Sec. 5: the front-point velocity ``mu F_i / sqrt(||F_i||^2 + eps_n)``
   (:func:`vector_field_control`); the env applies ``A^-1(th_i)``.
 
@@ -40,12 +42,13 @@ __all__ = [
 ]
 
 FOCUS = np.array([[1.0, -1.0], [1.0, 1.0]])
-"""``R`` of eq. (9): ``sqrt(2)`` times a rotation by +45 degrees (counter-clockwise focus)."""
+"""``R`` of eq. (9): ``sqrt(2)`` times a rotation by +45 degrees (counter-clockwise
+focus)."""
 
 
 @dataclass(frozen=True)
 class VectorFieldParams:
-    """Gains of the vector-field law, eqs. (9), (10), (22). Defaults: Exp. 2 of the paper."""
+    """Gains of the vector-field law, eqs. (9), (10), (22); defaults: Exp. 2."""
 
     k: float = 0.2
     """[1/s] k: gain of the attractive stable node ``phi_i``, eq. (10)."""
@@ -79,7 +82,8 @@ def attractive_field(
 ) -> NDArray[np.float64]:
     """Attractive node ``phi_i = sum_{j in N_i} ((alpha_j - alpha_i) - c_ij)`` (Sec. 3).
 
-    For two robots this is ``phi_1 = -(z_1 - z_1^*)`` with ``z_1^* = z_2 + c_21``, eq. (2).
+    For two robots this is ``phi_1 = -(z_1 - z_1^*)`` with ``z_1^* = z_2 + c_21``, eq.
+    (2).
 
     Args:
         relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i``.
@@ -124,7 +128,8 @@ def repulsive_field(
     Coincident robots are handled by :func:`baselines.geometry.separations`.
 
     Args:
-        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` of every other robot.
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` of every other
+            robot.
         desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij`` (coincidence fallback).
         d: [m] repulsion radius.
         epsilon: [-] epsilon of Prop. 2.
@@ -149,7 +154,8 @@ def composite_field(
     Args:
         formation_error: ``(..., 2)`` [m] ``phi_i`` (:func:`attractive_field`; the env's
             observation carries it as ``formation_error``).
-        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` of every other robot.
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` of every other
+            robot.
         desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
         params: gains.
         d: [m] repulsion radius (``params.d`` if set, else the task's ``d``: the caller
@@ -158,7 +164,9 @@ def composite_field(
     Returns:
         ``(..., 2)`` [m/s] ``F_i``.
     """
-    beta = repulsive_field(relative_positions, desired_relative_positions, d, params.epsilon)
+    beta = repulsive_field(
+        relative_positions, desired_relative_positions, d, params.epsilon
+    )
     return params.k * np.asarray(formation_error, np.float64) + params.eta * beta
 
 
@@ -173,7 +181,8 @@ def vector_field_control(
 
     Args:
         formation_error: ``(..., 2)`` [m] ``phi_i``.
-        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` of every other robot.
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i`` of every other
+            robot.
         desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
         params: gains.
         d: [m] repulsion radius.

@@ -278,3 +278,43 @@ register_scenario(
 
 CANONICAL = tuple(SCENARIOS)
 """The scenarios shipped with the package, in documentation order."""
+
+
+def pseudo_saddle_start(
+    rng: np.random.Generator, formation: FormationSpec, ell: float, spawn_radius: float
+) -> np.ndarray:
+    """Two robots on the stable set of the vector field's sliding pseudo-saddle.
+
+    For ``epsilon > k / eta`` the discontinuous field of Prop. 2 has no classical
+    undesired equilibrium, but in Filippov's sense one remains on the circle ``d``, at
+    ``p = alpha_1 - alpha_2 = J c21`` (``c21`` turned 90 degrees counter-clockwise; exact
+    when ``||c21|| = d``): a pseudo-saddle, attracting across the circle and repelling
+    along it. Outside the circle the attraction moves ``p`` straight to ``c21``, so a
+    start on the ray from ``c21`` through ``J c21`` arrives exactly there and slides
+    away only as fast as sampling and numerical error push it (the baselines' paper
+    analysis finds it and measures the delay). Headings point along the approach
+    (``omega = 0`` at first); ``p`` lies ``0.5 d`` to ``2 d`` beyond the circle.
+    """
+    c21 = formation.offsets[0] - formation.offsets[1]
+    target = np.array([-c21[1], c21[0]])
+    outward = (target - c21) / np.linalg.norm(target - c21)
+    p = target + rng.uniform(0.5, 2.0) * formation.d * outward
+    centre = rng.uniform(-0.5, 0.5, 2) * spawn_radius
+    alpha = np.stack((centre + 0.5 * p, centre - 0.5 * p))
+    approach = c21 - p
+    th0 = np.arctan2(approach[1], approach[0])
+    theta = np.array([th0, th0 + np.pi])
+    theta = np.arctan2(np.sin(theta), np.cos(theta))
+    return _poses_from_front_points(alpha, theta, ell)
+
+
+register_scenario(
+    Scenario(
+        "pseudo_saddle",
+        "Two robots started on the stable set of the vector field's sliding pseudo-saddle",
+        2,
+        shape="line",
+        max_cycles=2000,
+        start=pseudo_saddle_start,
+    )
+)

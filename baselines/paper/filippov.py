@@ -2,7 +2,8 @@
 
 The discontinuous vector field of Prop. 2 jumps on ``sigma = p^2 + q^2 - d^2 = 0``. A
 classical integrator steps across such a surface blindly; this one follows Filippov's
-convention (Filippov, *Differential Equations with Discontinuous Righthand Sides*, 1988):
+convention (Filippov, *Differential Equations with Discontinuous Righthand Sides*,
+1988):
 
 - away from the surface it integrates the smooth side (``f_minus`` for ``sigma < 0``,
   ``f_plus`` for ``sigma > 0``) with event detection on ``sigma``;
@@ -48,7 +49,8 @@ class SwitchedSystem:
         f_plus: field used where ``sigma > 0``.
         sigma: switching function.
         grad_sigma: its gradient.
-        project: optional map of a point onto ``sigma = 0`` (removes drift while sliding).
+        project: optional map of a point onto ``sigma = 0`` (removes drift while
+            sliding).
     """
 
     f_minus: Field
@@ -127,9 +129,9 @@ class FilippovResult:
 
     def entered(self) -> bool:
         """Whether the solution crossed into ``sigma < 0`` at any time."""
-        return any(w == "cross in" or w == "leave in" for _, _, w in self.events) or bool(
-            np.any(self.mode == INSIDE)
-        )
+        return any(
+            w == "cross in" or w == "leave in" for _, _, w in self.events
+        ) or bool(np.any(self.mode == INSIDE))
 
 
 def _choose_mode(system: SwitchedSystem, x: NDArray[np.float64], came: int) -> int:
@@ -166,8 +168,8 @@ def filippov_solve(
         atol: absolute tolerance.
         max_step: [s] largest step.
         rest_speed: stop when the active field's speed falls below this (0: never).
-        max_switches: stop after this many mode changes (guards chattering of the
-            numerical mode logic near tangencies).
+        max_switches: stop after this many surface events (guards chattering of the
+            numerical mode logic near tangencies; 1 stops at the first arrival).
         kappa: [1/s] rate at which drift off the surface is corrected while sliding.
 
     Returns:
@@ -243,9 +245,6 @@ def filippov_solve(
             status = "rest"
             break
         switches += 1
-        if switches > max_switches:
-            status = "switch limit"
-            break
         if mode == SLIDING:
             new = OUTSIDE if fired[0] == 0 else INSIDE
             events.append((t, x.copy(), "leave out" if new == OUTSIDE else "leave in"))
@@ -258,7 +257,9 @@ def filippov_solve(
             elif new == mode:
                 # Grazing contact: nudge the state back to its side and continue.
                 g = system.grad_sigma(x)
-                x = x + mode * 1e-9 * g / float(g @ g) * max(1.0, float(np.abs(x).max()))
+                x = x + mode * 1e-9 * g / float(g @ g) * max(
+                    1.0, float(np.abs(x).max())
+                )
                 what = "graze"
             else:
                 what = "cross in" if new == INSIDE else "cross out"
@@ -267,6 +268,9 @@ def filippov_solve(
         ts.append(np.array([t]))
         xs.append(x[None])
         ms.append(np.array([mode]))
+        if switches >= max_switches:
+            status = "switch limit"
+            break
     x_all = np.concatenate(xs)
     sig = np.array([system.sigma(v) for v in x_all])
     return FilippovResult(
@@ -303,10 +307,10 @@ def circle_pseudo_equilibria(
 ) -> list[PseudoEquilibrium]:
     """Pseudo-equilibria of the Filippov system on the circle ``||x|| = radius``.
 
-    The angular sliding speed ``omega_s(theta) = t . f_s / radius`` is sampled around the
-    circle on the sliding set, sign changes are refined with Brent's method. Zeros where a
-    smooth side itself vanishes (a true equilibrium on the circle, as the desired formation
-    of the paper) are returned only if not ``exclude``.
+    The angular sliding speed ``omega_s(theta) = t . f_s / radius`` is sampled around
+    the circle on the sliding set, sign changes are refined with Brent's method. Zeros
+    where a smooth side itself vanishes (a true equilibrium on the circle, as the
+    desired formation of the paper) are returned only if not ``exclude``.
 
     Args:
         f_minus: field inside.
@@ -342,7 +346,11 @@ def circle_pseudo_equilibria(
             continue
         if not (w[i] == 0.0 or w[i] * w[i + 1] < 0.0):
             continue
-        th = grid[i] if w[i] == 0.0 else optimize.brentq(omega, grid[i], grid[i + 1], xtol=1e-14)
+        th = (
+            grid[i]
+            if w[i] == 0.0
+            else optimize.brentq(omega, grid[i], grid[i + 1], xtol=1e-14)
+        )
         z = point(th)
         if any(np.linalg.norm(z - e) < 1e-6 * radius for e in exclude):
             continue

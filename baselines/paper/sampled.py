@@ -1,10 +1,10 @@
 """Sampled-data simulation of two point robots, as a digital controller runs the laws.
 
 The controller samples the relative position every ``dt`` and holds its output until the
-next sample (zero-order hold), so the point robots move by ``dt u`` per period: exactly the
-forward-Euler map of the closed loop. Across the switching circle of Prop. 2 this produces
-the chattering of the paper's Exp. 2 instead of the ideal Filippov sliding. Many initial
-conditions are simulated at once (batch-first arrays).
+next sample (zero-order hold), so the point robots move by ``dt u`` per period: exactly
+the forward-Euler map of the closed loop. Across the switching circle of Prop. 2 this
+produces the chattering of the paper's Exp. 2 instead of the ideal Filippov sliding.
+Many initial conditions are simulated at once (batch-first arrays).
 """
 
 from __future__ import annotations

@@ -1,18 +1,20 @@
 """Two point robots in relative coordinates ``(p, q) = z_1 - z_2``, eqs. (7), (8), (12).
 
-The closed loops of the paper reduce, for two robots, to a planar system in ``z = (p, q)``
-(eq. (7)) with the switching circle ``sigma = p^2 + q^2 - d^2 = 0`` (eq. (18)):
+The closed loops of the paper reduce, for two robots, to a planar system in ``z = (p,
+q)`` (eq. (7)) with the switching circle ``sigma = p^2 + q^2 - d^2 = 0`` (eq. (18)):
 
 - vector field, eq. (12): ``z' = 2 (-k (z - c_21) + delta eta V R z)``,
   ``V = d^2 / tau - 1 + epsilon``, ``tau = p^2 + q^2`` (Prop. 2 adds ``epsilon``);
-- Khatib as printed, eq. (8): ``z' = 2 (-k (z - c_21) + delta eta tau^-2 (1/tau - 1/d^2)^2 z)``;
-- Khatib, true gradient of (6): ``z' = 2 (-k (z - c_21) + delta 4 eta tau^-2 (1/tau - 1/d^2) z)``.
+- Khatib as printed, eq. (8): ``z' = 2 (-k (z - c_21) + delta eta tau^-2 (1/tau -
+  1/d^2)^2 z)``;
+- Khatib, true gradient of (6): ``z' = 2 (-k (z - c_21) + delta 4 eta tau^-2 (1/tau -
+  1/d^2) z)``.
 
 :class:`PairSystem` holds the two smooth sides (``inside``: ``delta = 1``, ``outside``:
 ``delta = 0``) written from the paper's formulas, and :meth:`PairSystem.law_field` which
-evaluates the same closed loop through the controllers of :mod:`baselines` (``u_1 - u_2``),
-so a test can hold the printed equations and the implemented laws against each other.
-Paper formulas (14), (15), (17) are reproduced in :func:`paper_saddle` and
+evaluates the same closed loop through the controllers of :mod:`baselines` (``u_1 -
+u_2``), so a test can hold the printed equations and the implemented laws against each
+other. Paper formulas (14), (15), (17) are reproduced in :func:`paper_saddle` and
 :func:`paper_eigenvalues`; :func:`find_equilibria` and :func:`jacobian` compute the same
 numerically.
 """
@@ -76,7 +78,7 @@ class PairSystem:
         d: float | None = None,
         name: str | None = None,
     ) -> PairSystem:
-        """Eq. (12) (``epsilon = 0``) or Prop. 2's discontinuous field (``epsilon > 0``).
+        """Eq. (12) (``epsilon = 0``) or Prop. 2's discontinuous field (``> 0``).
 
         Args:
             c21: [m] desired ``z_1 - z_2``.
@@ -131,7 +133,7 @@ class PairSystem:
         return float(getattr(self.params, "epsilon", 0.0))
 
     def outside(self, z: ArrayLike) -> NDArray[np.float64]:
-        """Field with ``delta = 0``: ``2 (-k (z - c_21))``. ``z`` ``(..., 2)`` [m] -> [m/s]."""
+        """Field with ``delta = 0``: ``2 (-k (z - c_21))`` [m/s] at ``z`` [m]."""
         z = np.asarray(z, np.float64)
         return -2.0 * self.params.k * (z - self.c21)
 
@@ -266,7 +268,9 @@ def find_equilibria(system: PairSystem, seeds: int = 24) -> list[Equilibrium]:
     for radius in (0.15, 0.35, 0.55, 0.75, 0.95):
         for ang in np.linspace(0.0, 2 * math.pi, seeds, endpoint=False):
             z0 = radius * d * np.array([math.cos(ang), math.sin(ang)])
-            sol = optimize.root(system.inside, z0, jac=lambda z: jacobian(system.inside, z))
+            sol = optimize.root(
+                system.inside, z0, jac=lambda z: jacobian(system.inside, z)
+            )
             if not sol.success:
                 continue
             z = sol.x
@@ -297,12 +301,15 @@ def paper_saddle(c21: ArrayLike, k: float, eta: float) -> NDArray[np.float64]:
     h, v = np.asarray(c21, np.float64)
     den = (k + eta) ** 2 + eta**2
     return np.array(
-        [-eta * (k * h + v * (k + 2 * eta)) / den, -eta * (k * v - h * (k + 2 * eta)) / den]
+        [
+            -eta * (k * h + v * (k + 2 * eta)) / den,
+            -eta * (k * v - h * (k + 2 * eta)) / den,
+        ]
     )
 
 
 def paper_saddle_tau(c21: ArrayLike, k: float, eta: float) -> float:
-    """Eq. (15): ``p_02^2 + q_02^2 = ||c_21||^2 2 eta^2 / ((k + eta)^2 + eta^2)`` [m^2]."""
+    """Eq. (15) [m^2]: ``tau_02 = ||c_21||^2 2 eta^2 / ((k + eta)^2 + eta^2)``."""
     c = np.asarray(c21, np.float64)
     return float(c @ c * 2 * eta**2 / ((k + eta) ** 2 + eta**2))
 
@@ -349,5 +356,5 @@ def paper_eigenvalues(z: ArrayLike, c21: ArrayLike, k: float, eta: float) -> NDA
 
 
 def paper_xi(k: float, eta: float) -> float:
-    """``xi = sqrt(((k + eta)^2 + eta^2)^2 / (2 eta^4) - 1)`` of the proof of Prop. 1."""
+    """Prop. 1's ``xi = sqrt(((k + eta)^2 + eta^2)^2 / (2 eta^4) - 1)``."""
     return math.sqrt(((k + eta) ** 2 + eta**2) ** 2 / (2 * eta**4) - 1)

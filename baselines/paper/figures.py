@@ -1,0 +1,389 @@
+"""Figures of the reproduced paper (matplotlib, imported lazily, drawn off-screen).
+
+Every function takes already computed data and a file path, draws one figure and closes
+it, so the analysis stays importable without matplotlib.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from baselines.paper.two_robot import PairSystem
+
+__all__ = [
+    "plot_epsilon_sweep",
+    "plot_experiment",
+    "plot_filippov_vs_sampled",
+    "plot_portrait",
+    "plot_team",
+]
+
+
+def _plt() -> Any:
+    try:
+        import matplotlib
+    except ImportError as error:  # pragma: no cover - depends on the install
+        raise ImportError(
+            'the paper figures need matplotlib: pip install "formation-env[plot]"'
+        ) from error
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    _plt().close(fig)
+
+
+def plot_portrait(
+    sys_: PairSystem,
+    path: Path,
+    title: str,
+    equilibria: list[tuple[NDArray, str]],
+    trajectories: list[tuple[NDArray, str, str]] = (),
+    lim: float = 8.0,
+    extra_lines: list[tuple[NDArray, str, str]] = (),
+) -> None:
+    """Phase portrait of a pair system in the ``(p, q)`` plane (Figs. 1-3).
+
+    Args:
+        sys_: the system (its ``__call__`` applies the paper's ``delta``).
+        path: output file.
+        title: figure title.
+        equilibria: ``(z, kind)`` pairs; kinds "stable", "saddle", "pseudo-saddle".
+        trajectories: ``(z (T, 2), colour, label)`` solutions to overlay.
+        lim: [m] half width of the window.
+        extra_lines: ``(points (K, 2), style, label)`` such as a stable set.
+    """
+    plt = _plt()
+    n = 161
+    g = np.linspace(-lim, lim, n)
+    P, Q = np.meshgrid(g, g)
+    z = np.stack((P, Q), axis=-1)
+    with np.errstate(all="ignore"):
+        f = sys_(z)
+    finite = np.all(np.isfinite(f), axis=-1)
+    f = np.where(finite[..., None], f, 0.0)
+    speed = np.linalg.norm(f, axis=-1)
+    # Colour by log speed; the singular grid point at the origin gets the top colour.
+    speed = np.where(finite, speed, speed.max())
+    fig, ax = plt.subplots(figsize=(6.2, 6.0))
+    ax.streamplot(
+        g,
+        g,
+        f[..., 0],
+        f[..., 1],
+        density=1.5,
+        color=np.log10(speed + 1e-12),
+        cmap="Greys",
+        linewidth=0.7,
+        arrowsize=0.8,
+    )
+    th = np.linspace(0, 2 * math.pi, 400)
+    ax.plot(sys_.d * np.cos(th), sys_.d * np.sin(th), "r-", lw=1.6, label="circle d")
+    for pts, style, label in extra_lines:
+        ax.plot(pts[:, 0], pts[:, 1], style, lw=1.4, label=label)
+    for traj, colour, label in trajectories:
+        ax.plot(traj[:, 0], traj[:, 1], "-", color=colour, lw=1.6, label=label)
+        ax.plot(traj[0, 0], traj[0, 1], "o", color=colour, ms=4)
+    marks = {
+        "stable": ("o", "tab:green", "stable node"),
+        "saddle": ("X", "tab:orange", "saddle"),
+        "pseudo-saddle": ("D", "tab:purple", "sliding pseudo-saddle"),
+    }
+    seen: set[str] = set()
+    for zq, kind in equilibria:
+        m, c, lab = marks.get(kind, ("s", "k", kind))
+        ax.plot(
+            zq[0],
+            zq[1],
+            m,
+            color=c,
+            ms=10,
+            mec="k",
+            label=None if kind in seen else lab,
+            zorder=5,
+        )
+        seen.add(kind)
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.set_aspect("equal")
+    ax.set_xlabel("p = x1 - x2 [m]")
+    ax.set_ylabel("q = y1 - y2 [m]")
+    ax.set_title(title, fontsize=10)
+    ax.legend(loc="lower left", fontsize=7, framealpha=0.9)
+    _save(fig, path)
+
+
+def plot_filippov_vs_sampled(
+    d: float,
+    filippov: list[tuple[NDArray, NDArray]],
+    sampled: list[tuple[NDArray, NDArray]],
+    pseudo: NDArray,
+    goal: NDArray,
+    path: Path,
+    title: str,
+) -> None:
+    """Filippov solutions beside the sampled-data loop: paths, distance, chattering.
+
+    Args:
+        d: [m] circle radius.
+        filippov: ``(t (T,), z (T, 2))`` per start.
+        sampled: ``(t (T,), z (T, 2))`` per start, same order.
+        pseudo: ``(2,)`` [m] the pseudo-equilibrium.
+        goal: ``(2,)`` [m] the desired ``c_21``.
+        path: output file.
+        title: figure title.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+    ax = axes[0]
+    th = np.linspace(0, 2 * math.pi, 400)
+    ax.plot(d * np.cos(th), d * np.sin(th), "r-", lw=1.2, label="circle d")
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, ((tf, zf), (ts, zs)) in enumerate(zip(filippov, sampled, strict=True)):
+        c = colours[i % len(colours)]
+        ax.plot(
+            zf[:, 0],
+            zf[:, 1],
+            "-",
+            color=c,
+            lw=1.8,
+            label="Filippov" if i == 0 else None,
+        )
+        ax.plot(
+            zs[:, 0],
+            zs[:, 1],
+            "--",
+            color="k",
+            lw=0.7,
+            label="sampled 100 Hz" if i == 0 else None,
+        )
+        axes[1].plot(tf, np.linalg.norm(zf, axis=-1) / d, "-", color=c, lw=1.6)
+        axes[1].plot(ts, np.linalg.norm(zs, axis=-1) / d, "--", color=c, lw=0.8)
+    ax.plot(*goal, "o", color="tab:green", ms=9, mec="k", label="goal")
+    ax.plot(*pseudo, "D", color="tab:purple", ms=8, mec="k", label="pseudo-saddle")
+    ax.set_aspect("equal")
+    ax.set_xlabel("p [m]")
+    ax.set_ylabel("q [m]")
+    ax.legend(fontsize=7)
+    ax.set_title("paths", fontsize=10)
+    axes[1].axhline(1.0, color="r", lw=1)
+    axes[1].set_xlabel("t [s]")
+    axes[1].set_ylabel("distance / d")
+    axes[1].set_title("distance (solid: Filippov, dashed: sampled)", fontsize=10)
+    axes[1].set_ylim(0.95, None)
+    # Zoom on the switching surface: the sampled loop crosses it every few samples.
+    ts, zs = sampled[0]
+    tf, zf = filippov[0]
+    r_s = np.linalg.norm(zs, axis=-1) / d
+    on = np.nonzero(r_s < 1.001)[0]
+    t0 = ts[on[0]] if on.size else ts[0]
+    win = (ts >= t0) & (ts <= t0 + 0.3)
+    axes[2].plot(ts[win], r_s[win], ".-", lw=0.8, ms=3, label="sampled")
+    winf = (tf >= t0) & (tf <= t0 + 0.3)
+    axes[2].plot(
+        tf[winf], np.linalg.norm(zf[winf], axis=-1) / d, "-", lw=1.6, label="Filippov"
+    )
+    axes[2].axhline(1.0, color="r", lw=1)
+    axes[2].set_xlabel("t [s]")
+    axes[2].set_ylabel("distance / d")
+    axes[2].set_title("chattering across sigma = 0 (first start)", fontsize=10)
+    axes[2].legend(fontsize=7)
+    fig.suptitle(title, fontsize=11)
+    _save(fig, path)
+
+
+def plot_experiment(rec: Any, path: Path, title: str) -> None:
+    """Figs. 5 and 6: ``x, y, th``; ``v, w`` and wheel speeds; distance; paths.
+
+    Args:
+        rec: an :class:`~baselines.paper.experiments.ExperimentRecord`.
+        path: output file.
+        title: figure title.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8.5))
+    t = rec.t
+    tc = t[1:]
+    ax = axes[0, 0]
+    for i, ls in enumerate(("-", "--")):
+        ax.plot(t, rec.poses[:, i, 0], ls, color="tab:blue", label=f"x{i + 1}")
+        ax.plot(t, rec.poses[:, i, 1], ls, color="tab:orange", label=f"y{i + 1}")
+        # Unwrapped, so a turn through +-pi reads as the continuous motion it is.
+        ax.plot(
+            t, np.unwrap(rec.poses[:, i, 2]), ls, color="tab:green", label=f"th{i + 1}"
+        )
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("[m], [rad]")
+    ax.set_title("(a) x_i, y_i, th_i", fontsize=10)
+    ax.legend(fontsize=7, ncol=2)
+    ax = axes[0, 1]
+    for i, ls in enumerate(("-", "--")):
+        ax.plot(
+            tc,
+            rec.commands[:, i, 0],
+            ls,
+            color="tab:blue",
+            lw=0.8,
+            label=f"v{i + 1} [m/s]",
+        )
+        ax.plot(
+            tc,
+            rec.commands[:, i, 1],
+            ls,
+            color="tab:red",
+            lw=0.8,
+            label=f"w{i + 1} [rad/s]",
+        )
+    ax.set_xlabel("t [s]")
+    ax.set_title("(b) control inputs", fontsize=10)
+    ax2 = ax.twinx()
+    for i, ls in enumerate(("-", "--")):
+        ax2.plot(
+            tc,
+            rec.wheels[:, i, 0],
+            ls,
+            color="0.6",
+            lw=0.5,
+            label="wheel speeds [rad/s]" if i == 0 else None,
+        )
+        ax2.plot(tc, rec.wheels[:, i, 1], ls, color="0.6", lw=0.5)
+    ax2.set_ylabel("wheel speed [rad/s]", color="0.4")
+    lines = ax.get_legend_handles_labels()
+    lines2 = ax2.get_legend_handles_labels()
+    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=7, loc="upper right")
+    ax = axes[1, 0]
+    ax.plot(t, rec.min_distance, "k-", label="||alpha_1 - alpha_2||")
+    ax.axhline(rec.d, color="r", lw=1, label=f"d = {rec.d:.3f} m")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("[m]")
+    ax.set_title("(c) inter-robot distance (front points)", fontsize=10)
+    ax.legend(fontsize=7)
+    ax = axes[1, 1]
+    for i, c in enumerate(("tab:blue", "tab:orange")):
+        ax.plot(
+            rec.front[:, i, 0], rec.front[:, i, 1], "-", color=c, label=f"alpha_{i + 1}"
+        )
+        ax.plot(
+            rec.poses[:, i, 0],
+            rec.poses[:, i, 1],
+            ":",
+            color=c,
+            lw=0.8,
+            label=f"(x_{i + 1}, y_{i + 1})",
+        )
+        for k, mark in ((0, "o"), (-1, "s")):
+            x, y, th = rec.poses[k, i]
+            ax.plot(x, y, mark, color=c, ms=6)
+            ax.arrow(
+                x,
+                y,
+                0.03 * math.cos(th),
+                0.03 * math.sin(th),
+                color=c,
+                head_width=0.008,
+                length_includes_head=True,
+            )
+    end = rec.front[-1]
+    mid = end.mean(axis=0)
+    th = np.linspace(0, 2 * math.pi, 200)
+    ax.plot(
+        end[1, 0] + rec.d * np.cos(th),
+        end[1, 1] + rec.d * np.sin(th),
+        "r:",
+        lw=0.8,
+        label="circle d around alpha_2 (end)",
+    )
+    ax.plot(*mid, "k+")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("(d) paths (o start, square end, arrows: heading)", fontsize=10)
+    ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_epsilon_sweep(
+    eps: NDArray,
+    min_ratio: NDArray,
+    thresholds: dict[str, float],
+    path: Path,
+    title: str,
+) -> None:
+    """Worst minimum distance over starts against ``epsilon``, with the thresholds.
+
+    Args:
+        eps: ``(K,)`` [-] values of ``epsilon``.
+        min_ratio: ``(K,)`` [-] worst minimum distance over ``d`` (sampled loop).
+        thresholds: label to value, drawn as vertical lines.
+        path: output file.
+        title: figure title.
+    """
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ax.plot(eps, min_ratio, "o-", label="sampled 100 Hz, worst start")
+    ax.axhline(1.0, color="r", lw=1)
+    styles = ["k--", "b:", "g-.", "m--"]
+    for (label, value), st in zip(thresholds.items(), styles, strict=False):
+        ax.axvline(value, color=st[0], ls=st[1:], label=f"{label} = {value:.3g}")
+    ax.set_xlabel("epsilon [-]")
+    ax.set_ylabel("min distance / d")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def plot_team(examples: list[tuple[str, NDArray, NDArray, float]], path: Path) -> None:
+    """Paths of ``n``-robot runs: one panel per example.
+
+    Args:
+        examples: ``(title, front (T, n, 2), offsets (n, 2), d)`` per panel.
+        path: output file.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(examples), figsize=(4.6 * len(examples), 4.6))
+    axes = np.atleast_1d(axes)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, (title, front, offsets, _d) in zip(axes, examples, strict=True):
+        n = front.shape[1]
+        for i in range(n):
+            c = colours[i % len(colours)]
+            ax.plot(
+                front[:, i, 0], front[:, i, 1], "-", color=c, lw=0.8, label=f"robot {i}"
+            )
+            ax.plot(front[0, i, 0], front[0, i, 1], "o", color=c, ms=5)
+            ax.plot(
+                front[-1, i, 0], front[-1, i, 1], "s", color=c, ms=7, mec="k", alpha=0.6
+            )
+        last = np.vstack((front[-1], front[-1][:1]))
+        ax.plot(last[:, 0], last[:, 1], "k-", lw=0.8)
+        # Slots are fixed per robot and the formation is not free to rotate, so each
+        # robot's own slot (same centroid as the final team) is marked in its colour.
+        goal = offsets - offsets.mean(axis=0) + front[-1].mean(axis=0)
+        for i in range(n):
+            ax.plot(
+                goal[i, 0],
+                goal[i, 1],
+                "x",
+                color=colours[i % len(colours)],
+                ms=11,
+                mew=2.5,
+                label="own slot" if i == 0 else None,
+            )
+        ax.set_aspect("equal")
+        ax.set_title(title, fontsize=9)
+        ax.legend(fontsize=6)
+        ax.set_xlabel("x [m]")
+    axes[0].set_ylabel("y [m]")
+    _save(fig, path)
