@@ -1,0 +1,51 @@
+"""The benchmark behind ``formation-bench``: every controller on the same episodes.
+
+Controllers are found by name through the ``formation_env.controllers`` entry points
+(or as ``"module:attr"``), so this package never imports ``baselines`` or ``agents``.
+Episode ``e`` of a scenario starts from seed ``seed + e`` for every controller; episodes
+run in fixed chunks on ``vector_env``; metrics are the env's own (DESIGN section 5),
+aggregated into one row per controller and scenario (DESIGN section 4).
+
+Use from Python::
+
+    from formation_env.bench import BenchConfig, ControllerSpec, run_benchmark
+
+    config = BenchConfig(
+        controllers=(ControllerSpec("vector_field", "vector_field"),),
+        scenarios=("triangle",),
+        episodes=16,
+    )
+    result = run_benchmark(config, out="bench-results", workers=2)
+    result.summary["rows"][0]["success_rate"]
+
+matplotlib, tqdm and ray are imported only when a run needs them.
+"""
+
+from __future__ import annotations
+
+from formation_env.bench.aggregate import (
+    ROW_KEYS,
+    TIMING_KEYS,
+    markdown_table,
+    without_timing,
+)
+from formation_env.bench.benchmark import (
+    BenchResult,
+    default_controllers,
+    read_episodes,
+    run_benchmark,
+)
+from formation_env.bench.config import BenchConfig, ControllerSpec
+
+__all__ = [
+    "BenchConfig",
+    "ControllerSpec",
+    "BenchResult",
+    "run_benchmark",
+    "default_controllers",
+    "read_episodes",
+    "markdown_table",
+    "without_timing",
+    "ROW_KEYS",
+    "TIMING_KEYS",
+]
