@@ -12,10 +12,11 @@ unicycles (eq. (21) of the paper makes them single integrators, ``alpha_i' = u_i
   ``h_ij' >= -gamma h_ij`` is split evenly (decentralised, each robot takes half):
   ``-2 (alpha_i - alpha_j)^T u_i <= (gamma / 2) h_ij``.
 - Robot ``i`` solves ``min ||u_i - u_nom||^2`` subject to its constraints
-  (:func:`cbf_filter`). In the plane the minimiser has at most two active constraints; a
-  closed form covers no or one active constraint (exact, vectorised), the remaining
-  robots go to the DAQP active-set solver (Arnstrom, Bemporad and Axehill, IEEE TAC
-  2022).
+  (:func:`cbf_filter`). In the plane the minimiser generically has at most two active
+  constraints; closed forms cover one and two (exact, vectorised, each checked by its
+  optimality conditions), and what remains (conflicting constraints, degenerate
+  geometry) goes to the DAQP active-set solver (Arnstrom, Bemporad and Axehill, IEEE
+  TAC 2022).
 
 Because ``u = 0`` satisfies every constraint while the robots are outside each other's
 circles, the feasible set contains the origin and the filter never lengthens the nominal
@@ -38,6 +39,8 @@ from baselines.geometry import normalise, separations
 __all__ = ["CBFParams", "cbf_control", "cbf_constraints", "cbf_filter", "project_qp"]
 
 _FEAS_TOL = 1e-12
+_KEEP = 6
+"""Constraints tried by the closed forms: the lines nearest the origin."""
 
 
 @dataclass(frozen=True)
@@ -96,9 +99,9 @@ def project_qp(
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """Solve ``min ||u - u_nom||^2 s.t. a_j^T u <= b_j`` for a batch of planar problems.
 
-    Exact closed form when at most one constraint is active (the usual case), DAQP for
-    the rest. A problem whose constraints conflict is solved again with ``b`` clipped at
-    zero (``u = 0`` is then feasible).
+    Exact closed forms when one or two constraints are active (in the plane, all but
+    degenerate cases), DAQP for the rest. A problem whose constraints conflict is
+    solved again with ``b`` clipped at zero (``u = 0`` is then feasible).
 
     Args:
         u_nom: ``(..., 2)`` nominal inputs.
@@ -107,8 +110,8 @@ def project_qp(
 
     Returns:
         ``(u, how)``: ``u`` ``(..., 2)`` the minimisers; ``how`` ``(...)`` records the
-        path: 0 nominal kept, 1 one active constraint (closed form), 2 DAQP, 3 DAQP
-        with clipped bounds.
+        path: 0 nominal kept, 1 one active constraint, 2 two active constraints
+        (both closed form), 3 DAQP, 4 DAQP with clipped bounds.
     """
     u_nom = np.asarray(u_nom, np.float64)
     a = np.asarray(a, np.float64)
@@ -126,11 +129,16 @@ def project_qp(
     slack = np.einsum("pmk,pk->pm", a, u0) - b
     todo = np.nonzero(np.any(slack > _FEAS_TOL * scale, axis=-1))[0]
     if todo.size:
-        at, bt, st, ut = a[todo], b[todo], slack[todo], u0[todo]
-        # Candidate j: projection of u_nom onto the boundary of violated constraint j.
+        ut, af, bf = u0[todo], a[todo], b[todo]
+        # Any feasible projection onto one half-plane is the minimiser (it minimises
+        # over a superset), so it suffices to try the lines nearest the origin: when
+        # u = 0 is feasible the minimiser lies within ||u_nom|| of it.
+        near = _nearest_lines(af, bf, _KEEP)
+        at = np.take_along_axis(af, near[..., None], axis=1)
+        st = np.take_along_axis(slack[todo], near, axis=1)
         step = np.where(st > 0.0, st, 0.0) / np.einsum("pmk,pmk->pm", at, at)
-        cand = ut[:, None, :] - step[..., None] * at  # (p, m, 2)
-        cand_slack = np.einsum("pik,pjk->pij", cand, at) - bt[:, None, :]
+        cand = ut[:, None, :] - step[..., None] * at  # (p, keep, 2)
+        cand_slack = np.einsum("pik,pjk->pij", cand, af) - bf[:, None, :]
         feasible = np.all(cand_slack <= _FEAS_TOL * scale[todo][:, None, :], axis=-1)
         feasible &= st > 0.0
         # Among feasible one-constraint projections the nearest is the QP's minimiser.
@@ -141,15 +149,75 @@ def project_qp(
         ok = np.isfinite(dist[np.arange(todo.size), best])
         u[todo[ok]] = cand[np.nonzero(ok)[0], best[ok]]
         how[todo[ok]] = 1
-        for p in todo[~ok]:
-            u[p], how[p] = _daqp(u0[p], a[p], b[p])
+        rest = todo[~ok]
+        if rest.size:
+            pair_u, pair_ok = _two_active(u0[rest], a[rest], b[rest], scale[rest])
+            u[rest[pair_ok]] = pair_u[pair_ok]
+            how[rest[pair_ok]] = 2
+            for p in rest[~pair_ok]:
+                u[p], how[p] = _daqp(u0[p], a[p], b[p])
     return u.reshape(lead + (2,)), how.reshape(lead)
+
+
+def _nearest_lines(a: NDArray, b: NDArray, keep: int) -> NDArray[np.int64]:
+    """Indices ``(p, keep)`` of the constraint lines nearest the origin (signed)."""
+    dist = b / np.sqrt(np.einsum("pmk,pmk->pm", a, a))
+    keep = min(keep, b.shape[-1])
+    if keep == b.shape[-1]:
+        return np.argsort(dist, axis=-1)
+    part = np.argpartition(dist, keep - 1, axis=-1)[:, :keep]
+    order = np.argsort(np.take_along_axis(dist, part, axis=-1), axis=-1)
+    return np.take_along_axis(part, order, axis=-1)
+
+
+def _two_active(
+    u0: NDArray[np.float64],
+    a: NDArray[np.float64],
+    b: NDArray[np.float64],
+    scale: NDArray[np.float64],
+    keep: int = _KEEP,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Closed-form minimisers with two active constraints, checked by KKT.
+
+    Only the ``keep`` constraints whose boundary lines pass closest to the origin are
+    paired: when ``u = 0`` is feasible the minimiser lies in the ball of radius
+    ``||u_nom||``, which farther lines do not cut. A pair is accepted when its
+    multipliers are non-negative and its vertex satisfies every constraint, which makes
+    it the QP's minimiser; rows without such a pair are left to the solver.
+    """
+    p, m = b.shape
+    k = min(keep, m)
+    idx = _nearest_lines(a, b, k)
+    ak = np.take_along_axis(a, idx[..., None], axis=1)
+    bk = np.take_along_axis(b, idx, axis=1)
+    i, j = np.triu_indices(k, 1)
+    a1, a2, b1, b2 = ak[:, i], ak[:, j], bk[:, i], bk[:, j]
+    g11 = np.einsum("pqk,pqk->pq", a1, a1)
+    g22 = np.einsum("pqk,pqk->pq", a2, a2)
+    g12 = np.einsum("pqk,pqk->pq", a1, a2)
+    r1 = np.einsum("pqk,pk->pq", a1, u0) - b1
+    r2 = np.einsum("pqk,pk->pq", a2, u0) - b2
+    det = g11 * g22 - g12 * g12
+    valid = det > 1e-12 * g11 * g22
+    det = np.where(valid, det, 1.0)
+    lam1 = (g22 * r1 - g12 * r2) / det
+    lam2 = (g11 * r2 - g12 * r1) / det
+    cand = u0[:, None, :] - lam1[..., None] * a1 - lam2[..., None] * a2  # (p, q, 2)
+    tol = _FEAS_TOL * scale[:, None, :]
+    primal = np.all(np.einsum("pqk,pmk->pqm", cand, a) - b[:, None, :] <= tol, axis=-1)
+    ok = valid & (lam1 >= 0.0) & (lam2 >= 0.0) & primal
+    gap = np.where(
+        ok, np.einsum("pqk,pqk->pq", cand - u0[:, None], cand - u0[:, None]), np.inf
+    )
+    best = np.argmin(gap, axis=-1)
+    found = np.isfinite(gap[np.arange(p), best])
+    return cand[np.arange(p), best], found
 
 
 def _daqp(
     u_nom: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], int]:
-    import daqp  # imported lazily: only robots with two active constraints need it
+    import daqp  # imported lazily: only degenerate or conflicting problems need it
 
     h = np.eye(2)
     lower = np.full(b.shape, -1e30)
@@ -160,11 +228,11 @@ def _daqp(
     f = -np.array(u_nom, np.float64)
     x, _, flag, _ = daqp.solve(h, f, a, b, lower, sense)
     if flag == 1:
-        return np.asarray(x, np.float64), 2
+        return np.asarray(x, np.float64), 3
     x, _, flag, _ = daqp.solve(h, f, a, np.maximum(b, 0.0), lower, sense)
     if flag == 1:
-        return np.asarray(x, np.float64), 3
-    return np.zeros(2), 3
+        return np.asarray(x, np.float64), 4
+    return np.zeros(2), 4
 
 
 def cbf_filter(

@@ -144,7 +144,8 @@ def test_cbf_closed_form_matches_daqp_and_is_feasible():
     a = RNG.normal(size=(n, m, 2))
     b = RNG.uniform(0.0, 1.0, size=(n, m))
     x, how = project_qp(u, a, b)
-    assert set(np.unique(how)) <= {0, 1, 2}
+    assert set(np.unique(how)) <= {0, 1, 2, 3}
+    assert np.mean(how == 3) < 0.01  # the solver is a rare fallback
     assert np.all(np.einsum("pmk,pk->pm", a, x) <= b + 1e-9)
     for p in RNG.choice(n, 300, replace=False):
         y, _ = _daqp(u[p], a[p], b[p])
@@ -170,7 +171,7 @@ def test_cbf_conflicting_constraints_fall_back_to_do_not_approach():
     rel = np.array([[0.5 * D, 0.0], [-0.5 * D, 0.0]])
     a, b = cbf_constraints(rel, -rel, D, 2.0)
     x, how = project_qp(np.array([0.05, 0.0]), a, b)
-    assert how == 3 and np.all(np.isfinite(x))
+    assert how == 4 and np.all(np.isfinite(x))
     assert np.all(a @ x <= np.maximum(b, 0.0) + 1e-12)
 
 
