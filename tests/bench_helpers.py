@@ -59,3 +59,14 @@ class Exploding(Proportional):
 def broken_factory(env_or_task, **params):
     """Fails at construction."""
     raise RuntimeError("cannot build")
+
+
+class Crashing(Proportional):
+    """Kills its own process (a segfault in native code, say) on its first step."""
+
+    name = "crashing"
+
+    def act_batch(self, observations: np.ndarray) -> np.ndarray:
+        import os
+
+        os._exit(3)

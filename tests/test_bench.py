@@ -500,3 +500,21 @@ def test_installed_baselines_run_when_present(tmp_path):
     assert all(
         r["status"] == "ok" and r["episodes"] == 2 for r in result.summary["rows"]
     )
+
+
+def test_a_crashing_worker_process_does_not_sink_the_run(tmp_path):
+    config = small_config(
+        controllers=(P, ControllerSpec("crash", "bench_helpers:Crashing")),
+        scenarios=("triangle",),
+    )
+    result = run(config, tmp_path, workers=2)
+    rows = {r["controller"]: r for r in result.summary["rows"]}
+    assert rows["p"]["status"] == "ok" and rows["p"]["episodes"] == 6
+    assert rows["crash"]["status"] == "failed"
+    assert "worker process died (exit code 3)" in rows["crash"]["error"]
+    clean = run(small_config(controllers=(P,), scenarios=("triangle",)), tmp_path / "b")
+    # The crash cost the other controller nothing: its row is as in a clean run.
+    assert (
+        without_timing(clean.summary)["rows"][0]
+        == without_timing(result.summary)["rows"][0]
+    )

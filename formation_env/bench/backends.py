@@ -6,7 +6,7 @@ writes the output files. Chunks are the same whatever the backend, so results ar
 only the order in which episodes arrive (and the timing fields) differ.
 
 * ``serial``: one process; messages are handled as they happen.
-* ``local`` with ``workers > 1``: a pool of spawned processes; workers stream messages
+* ``local`` with ``workers > 1``: spawned worker processes; they stream messages
   through a queue, so each episode is written the moment it finishes.
 * ``ray``: one Ray task per chunk on a running cluster (``address``) or on a local Ray
   instance; a task returns its messages when the chunk ends, so an interrupt loses at
@@ -18,8 +18,10 @@ from __future__ import annotations
 import contextlib
 import os
 import queue as queue_module
+import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 from formation_env.bench.runner import Chunk, Message, run_chunk
 
@@ -55,75 +57,91 @@ def run_serial(chunks: Sequence[Chunk], handle: Handler) -> None:
         run_chunk(chunk, handle)
 
 
-_worker_queue = None
-
-
-def _init_worker(message_queue) -> None:  # noqa: ANN001 - a multiprocessing queue
-    global _worker_queue
-    _worker_queue = message_queue
-
-
-def _run_in_worker(chunk: Chunk) -> None:
-    run_chunk(chunk, _worker_queue.put)
+def _worker_main(tasks: Any, messages: Any) -> None:
+    # Ctrl-C reaches the whole process group; the parent alone decides what happens
+    # (it stops the workers), so a worker never dies half-way through a message.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    while True:
+        chunk = tasks.get()
+        if chunk is None:
+            return
+        run_chunk(chunk, messages.put)
 
 
 def run_processes(chunks: Sequence[Chunk], handle: Handler, workers: int) -> None:
     """Run the chunks on ``workers`` local processes (spawned, so portable and clean).
 
+    The parent hands each worker one chunk at a time and workers stream their
+    messages back. A worker that dies (a crash in native code, out of memory,
+    killed) is replaced; its chunk runs once more on a fresh worker and, if that
+    dies too, is reported as failed.
+
     Raises:
-        KeyboardInterrupt: passed on after the pool is stopped; episodes written so far
-            stay written.
+        KeyboardInterrupt: passed on after the workers are stopped; episodes written
+            so far stay written.
     """
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
 
     if not chunks:
         return
     context = multiprocessing.get_context("spawn")
     messages = context.Queue()
-    expected = {chunk.chunk_id for chunk in chunks}
-    with _single_threaded_children():
-        executor = ProcessPoolExecutor(
-            max_workers=min(workers, len(chunks)),
-            mp_context=context,
-            initializer=_init_worker,
-            initargs=(messages,),
-        )
+    queue = list(reversed(chunks))  # pop() takes the next one
+    unfinished = {chunk.chunk_id for chunk in chunks}
+    retried: set[int] = set()
+    # One task queue per worker, so the parent always knows who holds which chunk.
+    slots: list[dict[str, Any]] = []
+
+    def feed(slot: dict[str, Any]) -> None:
+        slot["chunk"] = queue.pop() if queue else None
+        slot["tasks"].put(slot["chunk"])
+
+    def start(slot: dict[str, Any]) -> None:
+        slot["tasks"] = context.Queue()
+        with _single_threaded_children():
+            slot["process"] = context.Process(
+                target=_worker_main, args=(slot["tasks"], messages), daemon=True
+            )
+            slot["process"].start()
+        feed(slot)
+
     try:
-        futures = {executor.submit(_run_in_worker, chunk): chunk for chunk in chunks}
-        while expected:
+        for _ in range(min(workers, len(chunks))):
+            slots.append({})
+            start(slots[-1])
+        while unfinished:
             try:
-                message = messages.get(timeout=0.2)
+                kind, payload = messages.get(timeout=0.2)
             except queue_module.Empty:
-                # A worker that died (killed, out of memory) never sends "done": report
-                # its chunk as failed instead of waiting for it forever.
-                for future, chunk in futures.items():
-                    if (
-                        chunk.chunk_id in expected
-                        and future.done()
-                        and future.exception()
-                    ):
-                        expected.discard(chunk.chunk_id)
-                        handle(
-                            (
-                                "error",
-                                (
-                                    chunk.chunk_id,
-                                    f"worker failed: {future.exception()!r}",
-                                ),
-                            )
-                        )
+                for slot in slots:
+                    process, chunk = slot["process"], slot["chunk"]
+                    if process.exitcode is None or chunk is None:
+                        continue
+                    if chunk.chunk_id in retried:
+                        unfinished.discard(chunk.chunk_id)
+                        reason = f"worker process died (exit code {process.exitcode})"
+                        handle(("error", (chunk.chunk_id, reason)))
+                    else:
+                        retried.add(chunk.chunk_id)
+                        queue.append(chunk)
+                    start(slot)
                 continue
-            kind, payload = message
-            if kind == "done":
-                expected.discard(payload)
-            elif kind == "error":
-                expected.discard(payload[0])
-            handle(message)
-    except BaseException:
-        executor.shutdown(wait=False, cancel_futures=True)
-        raise
-    executor.shutdown(wait=True)
+            handle((kind, payload))
+            if kind in ("done", "error"):
+                chunk_id = payload if kind == "done" else payload[0]
+                unfinished.discard(chunk_id)
+                for slot in slots:
+                    if slot["chunk"] is not None and slot["chunk"].chunk_id == chunk_id:
+                        feed(slot)
+        # Every worker has been sent its stop signal (feed() with no chunk left).
+        for slot in slots:
+            slot["process"].join(timeout=10)
+    finally:
+        for slot in slots:
+            process = slot.get("process")
+            if process is not None and process.is_alive():
+                process.terminate()
+                process.join()
 
 
 def _ray_chunk(chunk: Chunk) -> list[Message]:

@@ -448,7 +448,14 @@ def run_benchmark(
         records = []
         for stale in (episodes_path, out / "errors.jsonl"):
             stale.unlink(missing_ok=True)
-        for stale in (out / "traces").glob("*.npz"):
+        # A fresh run replaces the files of an earlier one, so that no figure or
+        # trace of a controller or scenario left out this time survives.
+        stale_files = [
+            *(out / "traces").glob("*.npz"),
+            *(out / "plots").glob("*.png"),
+            *(out / "plots" / "trajectories").glob("*.png"),
+        ]
+        for stale in stale_files:
             stale.unlink()
     (out / "config.json").write_text(
         json.dumps(config.to_json(), indent=2) + "\n", encoding="utf-8"
