@@ -58,7 +58,12 @@ pair = st.tuples(
 )
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=25,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 @given(st.lists(pair, min_size=8, max_size=8))
 def test_epsilon_six_keeps_front_points_within_one_step_of_d(starts):
     n = len(starts)

@@ -457,11 +457,11 @@ def trap_table(seconds: float = 20.0) -> list[dict[str, Any]]:
     """Trap initial conditions of each law at the experiments' scale, and their fate.
 
     For every law with an undesired (pseudo-)equilibrium ``z_t``: a start on its stable
-    set outside the circle (distance ``2 d`` from the goal along the incoming ray), then
-    the time spent within ``0.01 d`` of ``z_t`` over ``seconds`` by the ideal solution
-    (continuous ODE or Filippov, un-normalised), by sampled point robots in the env
-    (``dynamics="point"``) and by the unicycles (default env); plus whether each ended
-    at the goal (formation error at most ``0.05 d``).
+    set, ``d`` beyond the circle on the ray from the goal through the point where that
+    set enters the circle; then the time spent within ``0.01 d`` of ``z_t`` over
+    ``seconds`` by the ideal solution (continuous ODE or Filippov, un-normalised), by
+    sampled point robots in the env (``dynamics="point"``) and by the unicycles
+    (default env), and the env's success, trapped and time-to-formation metrics.
 
     Args:
         seconds: [s] horizon of every run.
