@@ -3,8 +3,8 @@
 Controllers are found by name through the ``formation_env.controllers`` entry points
 (or as ``"module:attr"``), so this package never imports ``baselines`` or ``agents``.
 Episode ``e`` of a scenario starts from seed ``seed + e`` for every controller; episodes
-run in fixed chunks on ``vector_env``; metrics are the env's own (DESIGN section 5),
-aggregated into one row per controller and scenario (DESIGN section 4).
+run in fixed chunks on ``vector_env``; metrics are the env's own (README, "Metrics"),
+aggregated into one row per controller and scenario (README, "Benchmark").
 
 Use from Python::
 

@@ -1,4 +1,4 @@
-"""From episode records to summary rows and the Markdown table (DESIGN section 4).
+"""From episode records to summary rows and the Markdown table (README, "Benchmark").
 
 One row per controller and scenario. Rates are fractions of the row's episodes;
 ``min_distance_ratio`` is the worst (smallest) episode; ``time_to_formation_s`` is the
@@ -42,7 +42,7 @@ ROW_KEYS = (
     "path_length_m",
     "steps_per_s",
 )
-"""The row keys of ``summary.json`` (DESIGN section 4), in order. Rows also carry
+"""The row keys of ``summary.json`` (README, "Benchmark"), in order. Rows also carry
 ``status`` (``"ok"``, ``"failed"`` or ``"unavailable"``), ``error``, ``privileged`` and
 ``params``."""
 

@@ -4,8 +4,7 @@ Examples::
 
     formation-bench                                   # the standard suite
     formation-bench --quick                           # a smoke run, seconds
-    formation-bench --controllers vector_field khatib --scenarios saddle_trap \
-        --episodes 64
+    formation-bench --controllers vector_field khatib --scenarios saddle_trap
     formation-bench --controllers vf3=vector_field vector_field --param vf3.epsilon=3
     formation-bench --controllers mypkg.ctl:MyController --scenarios triangle
     formation-bench --resume                          # finish an interrupted run
@@ -47,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="formation-bench",
         description=(
             "Run formation controllers on the same seeded scenarios and report the "
-            "metrics of DESIGN section 5: episodes.jsonl, summary.json, summary.md and "
+            "env's episode metrics: episodes.jsonl, summary.json, summary.md and "
             "plots in --out. With no arguments: the standard suite (every installed "
             f"controller, every canonical scenario, {STANDARD_EPISODES} episodes each)."
         ),

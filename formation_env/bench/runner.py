@@ -9,7 +9,7 @@ finishes), one ``("trace", (row, episode, arrays))`` per traced episode, and fin
 ``("done", chunk_id)`` or ``("error", (chunk_id, message))``. A controller that raises
 ends its chunk with an error message; it never raises out of :func:`run_chunk`.
 
-The metrics in a record are the env's own (``infos["episode"]``, DESIGN section 5),
+The metrics in a record are the env's own (``infos["episode"]``, README, "Metrics"),
 copied, never recomputed.
 """
 
