@@ -26,6 +26,7 @@ min_distance               (1,)         the task's minimum allowed distance ``d`
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -42,7 +43,7 @@ class ObsLayout:
 
     n_agents: int
 
-    @property
+    @cached_property
     def fields(self) -> dict[str, tuple[int, ...]]:
         """Field name to its shape (without batch axes), in vector order."""
         m = self.n_agents - 1
@@ -56,7 +57,7 @@ class ObsLayout:
             "min_distance": (1,),
         }
 
-    @property
+    @cached_property
     def slices(self) -> dict[str, slice]:
         """Field name to its slice of the flat vector."""
         out, start = {}, 0
@@ -66,7 +67,7 @@ class ObsLayout:
             start += size
         return out
 
-    @property
+    @cached_property
     def size(self) -> int:
         """Length ``obs_dim`` of the flat observation vector."""
         return sum(int(np.prod(s)) for s in self.fields.values())

@@ -276,8 +276,6 @@ register_scenario(
              30, shape="grid", spacing_factor=1.5, max_cycles=4000, spawn_radius=1.6)
 )
 
-CANONICAL = tuple(SCENARIOS)
-"""The scenarios shipped with the package, in documentation order."""
 
 
 def pseudo_saddle_start(
@@ -318,3 +316,6 @@ register_scenario(
         start=pseudo_saddle_start,
     )
 )
+
+CANONICAL = tuple(SCENARIOS)
+"""The scenarios shipped with the package, in documentation order (each has a gym id)."""

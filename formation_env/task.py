@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 from formation_env.formation import FormationSpec
 from formation_env.observation import ObsLayout
@@ -59,7 +60,7 @@ class TaskInfo:
         """Minimum allowed distance ``d`` [m]."""
         return self.formation.d
 
-    @property
+    @cached_property
     def layout(self) -> ObsLayout:
         """Named slices of each robot's observation."""
         return ObsLayout(self.formation.n)

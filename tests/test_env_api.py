@@ -62,7 +62,7 @@ def test_gymnasium_and_sb3_checkers(env_id):
 
 
 def test_every_scenario_has_a_gym_id():
-    assert set(GYM_IDS.values()) - {None} == set(SCENARIOS) or set(SCENARIOS) > set(GYM_IDS.values())
+    assert set(GYM_IDS.values()) - {None} == set(SCENARIOS)
     for name in formation_env.scenarios.CANONICAL:
         assert formation_env.gym_id(name) in gym.registry
 
