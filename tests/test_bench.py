@@ -363,7 +363,8 @@ def test_a_failing_controller_does_not_sink_the_run(tmp_path):
     ]
     assert {e["controller"] for e in errors} == {"boom"}
     table = (tmp_path / "summary.md").read_text()
-    assert "failed: RuntimeError: controller bug" in table
+    assert "- boom: failed (RuntimeError: controller bug" in table
+    assert "- nobuild: failed (RuntimeError: cannot build" in table
 
 
 def test_unloadable_entry_point_is_skipped_with_a_note(tmp_path, monkeypatch):

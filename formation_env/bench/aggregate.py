@@ -192,23 +192,26 @@ def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
     lines.append("|---|---|" + "---:|" * (len(headers) - 2))
     notes: dict[str, str] = {}
     for label in controllers:
-        missing = [
-            r for r in rows if r["controller"] == label and r["status"] == "unavailable"
-        ]
-        if missing:
+        # One note per controller and kind of trouble, not one per scenario.
+        for status, text in (("unavailable", "not available"), ("failed", "failed")):
+            hit = [
+                r for r in rows if r["controller"] == label and r["status"] == status
+            ]
+            if not hit:
+                continue
             where = (
                 ""
-                if len(missing) == len(scenarios)
-                else (" on " + ", ".join(r["scenario"] for r in missing))
+                if len(hit) == len(scenarios)
+                else " on " + ", ".join(r["scenario"] for r in hit)
             )
-            notes[label] = f"not available{where} ({missing[0]['error']})"
+            same = len({r["error"] for r in hit}) == 1
+            first = "" if same else "first error: "
+            notes[f"{label} {status}"] = (
+                f"{label}: {text}{where} ({first}{hit[0]['error']})"
+            )
     for row in rows:
-        if row["status"] == "unavailable":
+        if row["status"] == "unavailable" or row["episodes"] == 0:
             continue
-        if row["status"] == "failed":
-            notes[f"{row['controller']} on {row['scenario']}"] = (
-                f"failed: {row['error']}"
-            )
         cells = [
             name(row["controller"]),
             row["scenario"],
@@ -218,8 +221,8 @@ def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
         cells += [_fmt(row[key], scale, digits) for _, key, scale, digits in _COLUMNS]
         lines.append("| " + " | ".join(cells) + " |")
     if any(r.get("privileged") for r in rows):
-        notes["*"] = "privileged: reads more than its own robot's observation"
+        notes["*"] = "*: privileged, reads more than its own robot's observation"
     if notes:
         lines += ["", "Notes:", ""]
-        lines += [f"- {key}: {text}" for key, text in notes.items()]
+        lines += [f"- {text}" for text in notes.values()]
     return "\n".join(lines) + "\n"
