@@ -17,7 +17,13 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["FormationVecEnv", "LearnedController", "ModelLoadError", "TrainConfig", "train"]
+__all__ = [
+    "FormationVecEnv",
+    "LearnedController",
+    "ModelLoadError",
+    "TrainConfig",
+    "train",
+]
 
 _LAZY = {
     "FormationVecEnv": "agents.vec_env",

@@ -26,18 +26,24 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.policy import BatchController
 from agents.residual import BASE_DIM, augment, compose, make_base
+from formation_env.policy import BatchController
 
-__all__ = ["LearnedController", "ModelLoadError", "load_model", "metadata_path", "FORMAT"]
+__all__ = [
+    "LearnedController",
+    "ModelLoadError",
+    "load_model",
+    "metadata_path",
+    "FORMAT",
+]
 
 FORMAT = 1
 """Version of the ``.json`` metadata written beside each model."""
 
 _FIX = (
     "train one with `formation-train --scenario <name> --algo <ppo|residual_ppo>` (it "
-    "writes model.zip and model.json into the run folder) or pass model=<path to such a "
-    ".zip>"
+    "writes model.zip and model.json into the run folder) or pass "
+    "model=<path to such a .zip>"
 )
 
 
@@ -50,7 +56,9 @@ def metadata_path(model_path: str | os.PathLike) -> Path:
     return Path(model_path).with_suffix(".json")
 
 
-def load_model(path: str | os.PathLike, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
+def load_model(
+    path: str | os.PathLike, device: str = "cpu"
+) -> tuple[Any, dict[str, Any]]:
     """Load an SB3 PPO model and its metadata.
 
     Unpickles code: load only files you trust (see the module docstring).
@@ -84,16 +92,16 @@ def load_model(path: str | os.PathLike, device: str = "cpu") -> tuple[Any, dict[
             raise ValueError("not a formation-train metadata object (no 'algo' key)")
     except (ValueError, OSError) as error:
         raise ModelLoadError(
-            f"cannot read model metadata {meta_file}: {error}; the file is corrupt or not "
-            f"written by formation-train; restore it or {_FIX}"
+            f"cannot read model metadata {meta_file}: {error}; the file is corrupt or "
+            f"not written by formation-train; restore it or {_FIX}"
         ) from error
     try:
         model = PPO.load(path, device=device, print_system_info=False)
     except Exception as error:  # SB3 raises anything from zipfile, pickle or torch
         raise ModelLoadError(
             f"cannot load model {path} ({type(error).__name__}: {error}); the file is "
-            f"corrupt, truncated or not an SB3 PPO model; download or copy it again, or "
-            f"{_FIX}"
+            f"corrupt, truncated or not an SB3 PPO model; download or copy it again, "
+            f"or {_FIX}"
         ) from error
     return model, metadata
 
@@ -105,7 +113,8 @@ class LearnedController(BatchController):
         env_or_task: an env of ``formation_env`` (any shell) or its ``TaskInfo``.
         model: path to a model ``.zip`` saved by ``formation-train``, or an SB3
             ``PPO`` object (then ``metadata`` is required).
-        metadata: the model's metadata (read from the ``.json`` when ``model`` is a path).
+        metadata: the model's metadata (read from the ``.json`` when ``model`` is a
+            path).
         name: label for tables (default: the algorithm, ``"ppo"`` or
             ``"residual_ppo"``).
         device: torch device.
@@ -136,14 +145,19 @@ class LearnedController(BatchController):
         n, obs_dim = self.task.n_agents, self.task.obs_dim
         if metadata.get("n_agents") != n or metadata.get("obs_dim") != obs_dim:
             raise ModelLoadError(
-                f"model {path or '(in memory)'} was trained for {metadata.get('n_agents')} "
-                f"robots (scenario {metadata.get('scenario')!r}), this env has {n}; use a "
-                f"model trained for this scenario"
+                f"model {path or '(in memory)'} was trained for "
+                f"{metadata.get('n_agents')} robots (scenario "
+                f"{metadata.get('scenario')!r}), this env has {n}; use a model trained "
+                f"for this scenario"
             )
         self.residual = self.algo == "residual_ppo"
         self.residual_scale = float(metadata.get("residual_scale") or 0.0)
         self.base = (
-            make_base(self.task, metadata.get("base", "vector_field"), **metadata.get("base_params", {}))
+            make_base(
+                self.task,
+                metadata.get("base", "vector_field"),
+                **metadata.get("base_params", {}),
+            )
             if self.residual
             else None
         )

@@ -42,7 +42,9 @@ def run_episodes(
     for start in range(0, episodes, chunk):
         size = min(chunk, episodes - start)
         env = formation_env.vector_env(size, autoreset=False, **env_kwargs)
-        ctrl = controller if isinstance(controller, BatchController) else controller(env)
+        ctrl = (
+            controller if isinstance(controller, BatchController) else controller(env)
+        )
         ctrl.reset(seed + start)
         obs, _ = env.reset(seed=seed + start)
         finished = np.zeros(size, dtype=bool)

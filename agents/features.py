@@ -30,7 +30,7 @@ from formation_env.observation import ObsLayout
 __all__ = ["FormationFeatures", "FINE_SCALE"]
 
 FINE_SCALE = 0.1
-"""[d] the fine error channel saturates at this fraction of ``d`` (twice the tolerance)."""
+"""[d] the fine error channel saturates here (twice the success tolerance)."""
 
 
 class FormationFeatures(BaseFeaturesExtractor):
@@ -43,7 +43,9 @@ class FormationFeatures(BaseFeaturesExtractor):
             (2 for residual PPO: the base controller's action).
     """
 
-    def __init__(self, observation_space: gym.spaces.Box, n_agents: int, extra: int = 0):
+    def __init__(
+        self, observation_space: gym.spaces.Box, n_agents: int, extra: int = 0
+    ):
         layout = ObsLayout(int(n_agents))
         m = layout.n_agents - 1
         features_dim = 6 + 8 * m + int(extra)
@@ -54,7 +56,11 @@ class FormationFeatures(BaseFeaturesExtractor):
                 f"FormationFeatures for n_agents = {n_agents}, extra = {extra} expects "
                 f"observations of shape ({expected},), got {observation_space.shape}"
             )
-        self.n_agents, self.extra, self.obs_size = layout.n_agents, int(extra), layout.size
+        self.n_agents, self.extra, self.obs_size = (
+            layout.n_agents,
+            int(extra),
+            layout.size,
+        )
         self._m = m
         self._sl = {name: (s.start, s.stop) for name, s in layout.slices.items()}
 
@@ -73,7 +79,9 @@ class FormationFeatures(BaseFeaturesExtractor):
         m = self._m
         rel_pairs = rel.reshape(-1, m, 2)
         dist = torch.linalg.vector_norm(rel_pairs, dim=-1)
-        edge_error = (rel - desired) * self._field(obs, "neighbour_mask").repeat_interleave(2, 1)
+        edge_error = (rel - desired) * self._field(
+            obs, "neighbour_mask"
+        ).repeat_interleave(2, 1)
         parts = [
             self._field(obs, "heading"),
             error,
@@ -87,5 +95,3 @@ class FormationFeatures(BaseFeaturesExtractor):
         if self.extra:
             parts.append(obs[:, self.obs_size :])
         return torch.cat(parts, dim=1)
-
-

@@ -15,8 +15,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from formation_env.policy import get_task
 from agents.controller import LearnedController, ModelLoadError
+from formation_env.policy import get_task
 
 __all__ = ["PRETRAINED_DIR", "pretrained", "pretrained_path", "ppo", "residual_ppo"]
 
@@ -49,7 +49,8 @@ def pretrained_path(scenario: str | None, algo: str) -> Path:
         have = sorted(f"{s}" for s, a in shipped if a == algo)
         raise ModelLoadError(
             f"no pretrained {algo} model for scenario {scenario!r} (shipped: {have}); "
-            f"train one with `formation-train --scenario {scenario or '<name>'} --algo {algo}` "
+            f"train one with `formation-train --scenario {scenario or '<name>'} "
+            f"--algo {algo}` "
             f"and pass model=<run folder>/model.zip"
         )
     return shipped[key]
@@ -67,7 +68,9 @@ def _build(algo: str, env_or_task: Any, model: str | os.PathLike | None, **param
     return controller
 
 
-def ppo(env_or_task: Any, model: str | os.PathLike | None = None, **params: Any) -> LearnedController:
+def ppo(
+    env_or_task: Any, model: str | os.PathLike | None = None, **params: Any
+) -> LearnedController:
     """PPO from scratch with parameter sharing (the shipped model of the scenario).
 
     Args:
@@ -95,7 +98,8 @@ def residual_ppo(
         env_or_task: an env of ``formation_env`` (any shell) or its ``TaskInfo``.
         model: path to a ``.zip`` saved by ``formation-train --algo residual_ppo``
             (default: the shipped model for the task's scenario).
-        **params: ``name`` or ``device`` of :class:`~agents.controller.LearnedController`.
+        **params: ``name`` or ``device`` of
+            :class:`~agents.controller.LearnedController`.
 
     Returns:
         A deterministic controller.

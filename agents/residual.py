@@ -27,7 +27,9 @@ BASE_DIM = 2
 """Entries appended to each robot's observation: the base action ``(ax, ay)``."""
 
 
-def make_base(env_or_task: Any, name: str = "vector_field", **params: Any) -> BatchController:
+def make_base(
+    env_or_task: Any, name: str = "vector_field", **params: Any
+) -> BatchController:
     """Build the base controller by its registered name (default: the paper's field).
 
     Args:
@@ -52,7 +54,8 @@ def augment(observations: np.ndarray, base_actions: np.ndarray) -> np.ndarray:
         ``(..., n, obs_dim + 2)`` float32.
     """
     return np.concatenate(
-        (np.asarray(observations, np.float32), np.asarray(base_actions, np.float32)), axis=-1
+        (np.asarray(observations, np.float32), np.asarray(base_actions, np.float32)),
+        axis=-1,
     )
 
 

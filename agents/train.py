@@ -51,6 +51,7 @@ __all__ = [
     "PRESETS",
     "TRAIN_SEED_BASE",
     "make_config",
+    "build_model",
     "train",
     "main",
     "RunResult",
@@ -75,7 +76,7 @@ class TrainConfig:
     out: str = "runs"
     """Folder that holds the run folder."""
     run_name: str | None = None
-    """Run folder name; default ``<scenario>__<algo>__<seed>`` (stable, for ``--resume``)."""
+    """Run folder; default ``<scenario>__<algo>__<seed>`` (stable for resuming)."""
     resume: bool = False
     """Continue the run folder's latest checkpoint instead of starting over."""
     num_teams: int = 32
@@ -84,7 +85,7 @@ class TrainConfig:
     """Training env keyword arguments (JSON), e.g. ``{"dt": 0.05, "max_cycles": 400}``
     [units of ``EnvConfig``]; evaluation always uses the scenario's defaults."""
     n_steps: int = 128
-    """Steps per slot per rollout; a rollout holds ``n_steps * num_teams * n`` samples."""
+    """Steps per slot per rollout (a rollout: ``n_steps * num_teams * n`` samples)."""
     batch_size: int = 4096
     """Minibatch size [samples]."""
     n_epochs: int = 10
@@ -135,19 +136,28 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in ("ppo", "residual_ppo"):
             raise ValueError(f"algo must be 'ppo' or 'residual_ppo', got {self.algo!r}")
-        for name in ("total_timesteps", "num_teams", "n_steps", "batch_size", "n_epochs",
-                     "torch_threads"):
+        for name in (
+            "total_timesteps",
+            "num_teams",
+            "n_steps",
+            "batch_size",
+            "n_epochs",
+            "torch_threads",
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if not isinstance(self.env_kwargs, dict):
-            raise ValueError(f"env_kwargs must be a dict (JSON object), got {self.env_kwargs!r}")
+            raise ValueError(
+                f"env_kwargs must be a dict (JSON object), got {self.env_kwargs!r}"
+            )
         if "scenario" in self.env_kwargs:
             raise ValueError("give the scenario as scenario=..., not inside env_kwargs")
         if self.seed < 0 or self.eval_seed + self.eval_episodes > TRAIN_SEED_BASE:
             raise ValueError(
                 f"seed must be >= 0 and evaluation seeds below {TRAIN_SEED_BASE} (the "
-                f"training seeds start there), got seed={self.seed}, eval_seed={self.eval_seed}"
+                f"training seeds start there), got seed={self.seed}, "
+                f"eval_seed={self.eval_seed}"
             )
 
     @property
@@ -162,36 +172,57 @@ class TrainConfig:
 
 
 # Training-time env settings and PPO settings known to work, per (scenario, algo).
-# A coarser dt (0.05 s instead of 0.01 s) makes an episode of the same length in seconds
-# five times shorter in steps, which shortens the credit-assignment horizon; the policy
-# is a velocity field, so it transfers to the evaluation's dt = 0.01 s (checked by the
-# periodic evaluation, which always runs the scenario's defaults).
-_COARSE = {"dt": 0.05}
+# * A coarser dt (0.05 s instead of 0.01 s) makes an episode of the same length in
+#   seconds five times shorter in steps, which shortens the credit-assignment horizon;
+#   the policy is a velocity field, so it transfers to the evaluation's dt = 0.01 s
+#   (checked by the periodic evaluation, which always runs the scenario's defaults).
+# * Reward shaping: with the env's default weights the control cost (0.01 |a|^2 per
+#   step) is of the order of the progress reward per step and PPO learns to creep;
+#   five times the progress weight, a tenth of the control cost and a five times larger
+#   collision penalty learn the pair in under 0.5 M robot-steps (with the defaults,
+#   none of 50 validation episodes succeeded after 1.25 M robot-steps).
+_SHAPING = {
+    "dt": 0.05,
+    "reward_progress": 5.0,
+    "reward_control": 0.001,
+    "reward_collision": 50.0,
+}
+_COMMON = {"learning_rate": 1e-3, "num_teams": 64}
 PRESETS: dict[tuple[str, str], dict[str, Any]] = {
-    ("pair", "ppo"): {
-        "env_kwargs": _COARSE | {"max_cycles": 300},
-        "total_timesteps": 3_000_000,
-    },
-    ("triangle", "ppo"): {
-        "env_kwargs": _COARSE | {"max_cycles": 400},
-        "total_timesteps": 6_000_000,
-    },
-    ("pair", "residual_ppo"): {
-        "env_kwargs": _COARSE | {"max_cycles": 300},
+    ("pair", "ppo"): _COMMON
+    | {
+        "env_kwargs": _SHAPING | {"max_cycles": 300},
         "total_timesteps": 1_000_000,
     },
-    ("triangle", "residual_ppo"): {
-        "env_kwargs": _COARSE | {"max_cycles": 400},
-        "total_timesteps": 4_000_000,
+    ("pair", "residual_ppo"): _COMMON
+    | {
+        "env_kwargs": _SHAPING | {"max_cycles": 300},
+        "total_timesteps": 500_000,
+    },
+    # Collisions are the hard part of the tight triangle: five times the penalty for
+    # entering another robot's circle d lowers them (3.5 % -> 1-2 % of 200 episodes),
+    # and 200 validation episodes are needed to tell 0 % from 2 % when selecting.
+    ("triangle", "ppo"): _COMMON
+    | {
+        "env_kwargs": _SHAPING | {"max_cycles": 400, "reward_distance": 5.0},
+        "total_timesteps": 6_000_000,
+        "eval_episodes": 200,
+    },
+    ("triangle", "residual_ppo"): _COMMON
+    | {
+        "env_kwargs": _SHAPING | {"max_cycles": 400},
+        "total_timesteps": 1_500_000,
     },
 }
 """Overrides of :class:`TrainConfig` defaults per ``(scenario, algo)``."""
 
 
-def make_config(scenario: str = "triangle", algo: str = "ppo", **overrides: Any) -> TrainConfig:
+def make_config(
+    scenario: str = "triangle", algo: str = "ppo", **overrides: Any
+) -> TrainConfig:
     """A :class:`TrainConfig` from the preset of ``(scenario, algo)`` plus overrides.
 
-    Scenarios without a preset get the generic defaults (coarse ``dt`` included).
+    Scenarios without a preset get the shared settings (coarse ``dt``, shaped rewards).
 
     Args:
         scenario: scenario name.
@@ -199,13 +230,17 @@ def make_config(scenario: str = "triangle", algo: str = "ppo", **overrides: Any)
         **overrides: field values that win over the preset; ``env_kwargs`` given here
             are merged into the preset's.
     """
-    preset = dict(PRESETS.get((scenario, algo), {"env_kwargs": dict(_COARSE)}))
+    preset = dict(
+        PRESETS.get((scenario, algo), _COMMON | {"env_kwargs": dict(_SHAPING)})
+    )
     env_kwargs = dict(preset.pop("env_kwargs", {}))
     env_kwargs.update(overrides.pop("env_kwargs", None) or {})
     unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(TrainConfig)})
     if unknown:
         raise ValueError(f"unknown TrainConfig field(s) {unknown}")
-    return TrainConfig(scenario=scenario, algo=algo, env_kwargs=env_kwargs, **(preset | overrides))
+    return TrainConfig(
+        scenario=scenario, algo=algo, env_kwargs=env_kwargs, **(preset | overrides)
+    )
 
 
 @dataclass
@@ -217,7 +252,7 @@ class RunResult:
     metadata: dict
     """The content of ``model.json``."""
     model: Any
-    """The final SB3 ``PPO`` object (last weights, not necessarily the selected ones)."""
+    """The final SB3 ``PPO`` object (last weights, not necessarily the selected)."""
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -288,13 +323,14 @@ def _save_model(model: Any, path: Path, metadata: dict[str, Any]) -> None:
 
 def _latest_checkpoint(run_dir: Path) -> Path | None:
     ckpts = sorted(
-        (run_dir / "checkpoints").glob("ckpt_*.zip"), key=lambda p: int(p.stem.split("_")[1])
+        (run_dir / "checkpoints").glob("ckpt_*.zip"),
+        key=lambda p: int(p.stem.split("_")[1]),
     )
     return ckpts[-1] if ckpts else None
 
 
 def _make_callback(cfg: TrainConfig, env: Any, task: Any, state: dict[str, Any]) -> Any:
-    """The SB3 callback: training metrics, periodic evaluation, selection, checkpoints."""
+    """The SB3 callback: training metrics, evaluations, selection, checkpoints."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     from agents.controller import LearnedController
@@ -333,7 +369,8 @@ def _make_callback(cfg: TrainConfig, env: Any, task: Any, state: dict[str, Any])
             if self.window:
                 for key in ("success", "collision", "violation", "trapped"):
                     self.logger.record(
-                        f"train/{key}_rate", float(np.mean([w[key] for w in self.window]))
+                        f"train/{key}_rate",
+                        float(np.mean([w[key] for w in self.window])),
                     )
                 self.window = self.window[-200:]
             self.logger.record("time/env_share", self.env_fraction())
@@ -365,7 +402,12 @@ def _make_callback(cfg: TrainConfig, env: Any, task: Any, state: dict[str, Any])
                     for k in ("success_rate", "collision_rate", "violation_rate")
                 },
             }
-            for key in ("success_rate", "collision_rate", "violation_rate", "trapped_rate"):
+            for key in (
+                "success_rate",
+                "collision_rate",
+                "violation_rate",
+                "trapped_rate",
+            ):
                 self.logger.record(f"eval/{key}", summary[key])
                 self.logger.record(f"eval/vector_field_{key}", state["baseline"][key])
             self.logger.record("eval/final_error_m", summary["final_error_m"])
@@ -376,7 +418,9 @@ def _make_callback(cfg: TrainConfig, env: Any, task: Any, state: dict[str, Any])
             if score >= state["best_score"]:
                 state["best_score"] = score
                 state["best_timesteps"] = int(self.num_timesteps)
-                _save_model(self.model, run_dir / "model.zip", meta | {"validation": row})
+                _save_model(
+                    self.model, run_dir / "model.zip", meta | {"validation": row}
+                )
             if self.verbose or cfg.verbose:
                 print(json.dumps(row))
             return summary
@@ -402,6 +446,47 @@ def _make_callback(cfg: TrainConfig, env: Any, task: Any, state: dict[str, Any])
 
 
 # ----------------------------------------------------------------------------- train
+def build_model(cfg: TrainConfig, env: Any) -> Any:
+    """A fresh SB3 ``PPO`` for ``env`` (a :class:`~agents.vec_env.FormationVecEnv`).
+
+    The policy is :class:`~agents.features.FormationFeatures` (fixed normalisation) then
+    tanh MLPs of ``cfg.net_arch`` for the Gaussian policy and the value function. Seeds
+    torch globally with ``cfg.seed`` (the only place that does).
+    """
+    from stable_baselines3 import PPO
+    from torch import nn
+
+    from agents.features import FormationFeatures
+
+    lr = cfg.learning_rate
+    return PPO(
+        "MlpPolicy",
+        env,
+        learning_rate=lambda progress: lr * (0.1 + 0.9 * progress),
+        n_steps=cfg.n_steps,
+        batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs,
+        gamma=cfg.gamma,
+        gae_lambda=cfg.gae_lambda,
+        clip_range=cfg.clip_range,
+        ent_coef=cfg.ent_coef,
+        vf_coef=cfg.vf_coef,
+        max_grad_norm=cfg.max_grad_norm,
+        target_kl=cfg.target_kl,
+        policy_kwargs={
+            "features_extractor_class": FormationFeatures,
+            "features_extractor_kwargs": {"n_agents": env.n_agents, "extra": env.extra},
+            "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
+            "activation_fn": nn.Tanh,
+            "log_std_init": cfg.log_std_init,
+        },
+        tensorboard_log=str(cfg.run_dir / "tb") if cfg.tensorboard else None,
+        seed=cfg.seed,
+        device="cpu",
+        verbose=cfg.verbose,
+    )
+
+
 def train(cfg: TrainConfig) -> RunResult:
     """Run one training run end to end (see the module docstring).
 
@@ -417,12 +502,10 @@ def train(cfg: TrainConfig) -> RunResult:
     """
     import torch
     from stable_baselines3 import PPO
-    from torch import nn
 
     import formation_env
     from agents.controller import LearnedController
     from agents.evaluation import evaluate
-    from agents.features import FormationFeatures
     from agents.residual import make_base
     from agents.vec_env import FormationVecEnv
 
@@ -431,13 +514,13 @@ def train(cfg: TrainConfig) -> RunResult:
     ckpt = _latest_checkpoint(run_dir) if cfg.resume else None
     if cfg.resume and ckpt is None:
         raise FileNotFoundError(
-            f"--resume: no checkpoint in {run_dir / 'checkpoints'}; start the run without "
-            f"--resume (or check --out / --run-name)"
+            f"--resume: no checkpoint in {run_dir / 'checkpoints'}; start the run "
+            f"without --resume (or check --out / --run-name)"
         )
     if not cfg.resume and run_dir.exists() and any(run_dir.iterdir()):
         raise FileExistsError(
-            f"run folder {run_dir} is not empty; pass --resume to continue it, or choose "
-            f"another --run-name / --out"
+            f"run folder {run_dir} is not empty; pass --resume to continue it, or "
+            f"choose another --run-name / --out"
         )
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
@@ -446,8 +529,11 @@ def train(cfg: TrainConfig) -> RunResult:
     task = probe.task
     base = make_base(task) if cfg.algo == "residual_ppo" else None
     env = FormationVecEnv(
-        cfg.num_teams, base=base, residual_scale=cfg.residual_scale,
-        scenario=cfg.scenario, **cfg.env_kwargs,
+        cfg.num_teams,
+        base=base,
+        residual_scale=cfg.residual_scale,
+        scenario=cfg.scenario,
+        **cfg.env_kwargs,
     )
     train_seed = TRAIN_SEED_BASE + 10_000 * cfg.seed
 
@@ -475,33 +561,7 @@ def train(cfg: TrainConfig) -> RunResult:
             "eval_time_s": 0.0,
             "baseline": baseline,
         }
-        lr = cfg.learning_rate
-        model = PPO(
-            "MlpPolicy",
-            env,
-            learning_rate=lambda progress: lr * (0.1 + 0.9 * progress),
-            n_steps=cfg.n_steps,
-            batch_size=cfg.batch_size,
-            n_epochs=cfg.n_epochs,
-            gamma=cfg.gamma,
-            gae_lambda=cfg.gae_lambda,
-            clip_range=cfg.clip_range,
-            ent_coef=cfg.ent_coef,
-            vf_coef=cfg.vf_coef,
-            max_grad_norm=cfg.max_grad_norm,
-            target_kl=cfg.target_kl,
-            policy_kwargs={
-                "features_extractor_class": FormationFeatures,
-                "features_extractor_kwargs": {"n_agents": task.n_agents, "extra": env.extra},
-                "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
-                "activation_fn": nn.Tanh,
-                "log_std_init": cfg.log_std_init,
-            },
-            tensorboard_log=str(run_dir / "tb") if cfg.tensorboard else None,
-            seed=cfg.seed,
-            device="cpu",
-            verbose=cfg.verbose,
-        )
+        model = build_model(cfg, env)
         # PPO(seed=...) seeded the env with `seed` (team b -> seed + b), which would
         # reuse evaluation seeds; the training teams start at TRAIN_SEED_BASE instead.
         env.seed(train_seed)
@@ -520,7 +580,9 @@ def train(cfg: TrainConfig) -> RunResult:
         )
     except KeyboardInterrupt:
         path = callback.checkpoint()
-        print(f"\ninterrupted: checkpoint {path}; continue with --resume", file=sys.stderr)
+        print(
+            f"\ninterrupted: checkpoint {path}; continue with --resume", file=sys.stderr
+        )
         raise
     learn_time = time.perf_counter() - start
     callback.checkpoint()
@@ -533,8 +595,12 @@ def train(cfg: TrainConfig) -> RunResult:
 
     # Final evaluation of the selected model with the scenario's defaults.
     controller = LearnedController(task, run_dir / "model.zip")
-    final = evaluate(controller, cfg.final_episodes, cfg.final_seed, scenario=cfg.scenario)
-    vf_final = evaluate(make_base(task), cfg.final_episodes, cfg.final_seed, scenario=cfg.scenario)
+    final = evaluate(
+        controller, cfg.final_episodes, cfg.final_seed, scenario=cfg.scenario
+    )
+    vf_final = evaluate(
+        make_base(task), cfg.final_episodes, cfg.final_seed, scenario=cfg.scenario
+    )
     meta = json.loads((run_dir / "model.json").read_text())
     meta.update(
         {
@@ -548,6 +614,13 @@ def train(cfg: TrainConfig) -> RunResult:
             "eval_time_s": round(state["eval_time_s"], 1),
             "evaluation": final | {"env_kwargs": {"scenario": cfg.scenario}},
             "evaluation_vector_field": vf_final,
+            # Validation evaluations over training (also in evaluations.jsonl), so the
+            # learning curve travels with the model.
+            "history": [
+                json.loads(line)
+                for line in (run_dir / "evaluations.jsonl").read_text().splitlines()
+                if line.strip()
+            ],
         }
     )
     (run_dir / "model.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -573,7 +646,7 @@ def _field_docs() -> dict[str, str]:
         return {}
     body = tree.body[0].body
     docs = {}
-    for node, nxt in zip(body, body[1:]):
+    for node, nxt in zip(body, body[1:], strict=False):
         if (
             isinstance(node, ast.AnnAssign)
             and isinstance(node.target, ast.Name)
@@ -589,8 +662,9 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="formation-train",
         description=(
-            "Train PPO or residual PPO (parameter sharing over robots) on a formation_env "
-            "scenario. Unset options take the scenario's preset (see agents.train.PRESETS)."
+            "Train PPO or residual PPO (parameter sharing over robots) on a "
+            "formation_env scenario. Unset options take the scenario's preset "
+            "(see agents.train.PRESETS)."
         ),
         argument_default=argparse.SUPPRESS,
     )
@@ -602,7 +676,9 @@ def _parser() -> argparse.ArgumentParser:
         help_text = docs.get(f.name, "") + f" (default without preset: {default!r})"
         help_text = help_text.replace("%", "%%")  # argparse formats help with %
         if isinstance(default, bool):
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, help=help_text)
+            parser.add_argument(
+                flag, action=argparse.BooleanOptionalAction, help=help_text
+            )
         elif isinstance(default, dict):
             parser.add_argument(flag, type=json.loads, metavar="JSON", help=help_text)
         elif isinstance(default, list):
@@ -616,7 +692,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--export",
         metavar="FOLDER",
-        help="after training, copy model.zip/.json to FOLDER/<scenario>_<algo>.zip/.json "
+        help="after training, copy model.zip/.json to "
+        "FOLDER/<scenario>_<algo>.zip/.json "
         "(agents/pretrained holds the shipped ones)",
     )
     return parser
@@ -645,8 +722,9 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"{cfg.scenario} {cfg.algo}: success {ev['success_rate']:.1%}, collisions "
         f"{ev['collision_rate']:.1%}, violations {ev['violation_rate']:.1%} on seeds "
-        f"{ev['seeds']} (vector_field: {vf['success_rate']:.1%} / {vf['collision_rate']:.1%}"
-        f"); trained {meta['total_timesteps']} robot-steps in {meta['train_wall_time_s']:.0f} s "
+        f"{ev['seeds']} (vector_field: {vf['success_rate']:.1%} / "
+        f"{vf['collision_rate']:.1%}); trained {meta['total_timesteps']} robot-steps "
+        f"in {meta['train_wall_time_s']:.0f} s "
         f"(env share {meta['env_share']:.1%}); model {result.model_path}"
     )
     if export:
@@ -654,7 +732,9 @@ def main(argv: list[str] | None = None) -> int:
         dest.mkdir(parents=True, exist_ok=True)
         stem = dest / f"{cfg.scenario}_{cfg.algo}"
         shutil.copyfile(result.model_path, stem.with_suffix(".zip"))
-        shutil.copyfile(result.model_path.with_suffix(".json"), stem.with_suffix(".json"))
+        shutil.copyfile(
+            result.model_path.with_suffix(".json"), stem.with_suffix(".json")
+        )
         print(f"exported to {stem.with_suffix('.zip')}")
     return 0
 

@@ -29,16 +29,19 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
-from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import (
+    VecEnvIndices,
+    VecEnvStepReturn,
+)
 
 import formation_env
-from formation_env.policy import BatchController
 from agents.residual import BASE_DIM, augment, compose
+from formation_env.policy import BatchController
 
 __all__ = ["FormationVecEnv", "TEAM_METRICS"]
 
 TEAM_METRICS = ("success", "collision", "violation", "trapped", "final_error_m")
-"""Episode metrics copied into ``infos[k]["formation_episode"]`` of each team's robot 0."""
+"""Episode metrics in ``infos[k]["formation_episode"]`` of each team's robot 0."""
 
 
 class FormationVecEnv(VecEnv):
@@ -70,10 +73,14 @@ class FormationVecEnv(VecEnv):
         self.n_agents = self.core.n_agents
         self.base = base
         if base is not None and not residual_scale > 0:
-            raise ValueError(f"residual_scale must be > 0 (in u_max), got {residual_scale!r}")
+            raise ValueError(
+                f"residual_scale must be > 0 (in u_max), got {residual_scale!r}"
+            )
         self.residual_scale = float(residual_scale)
         self.extra = BASE_DIM if base is not None else 0
-        obs_space = spaces.Box(-np.inf, np.inf, (self.core.obs_dim + self.extra,), np.float32)
+        obs_space = spaces.Box(
+            -np.inf, np.inf, (self.core.obs_dim + self.extra,), np.float32
+        )
         act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.env_time_s = 0.0
         self.base_time_s = 0.0
@@ -91,7 +98,9 @@ class FormationVecEnv(VecEnv):
         self.base_time_s += time.perf_counter() - start
         return np.asarray(out, np.float64)
 
-    def _agent_obs(self, obs: np.ndarray, base_actions: np.ndarray | None) -> np.ndarray:
+    def _agent_obs(
+        self, obs: np.ndarray, base_actions: np.ndarray | None
+    ) -> np.ndarray:
         if base_actions is not None:
             obs = augment(obs, base_actions)
         return obs.reshape(self.num_envs, -1)
@@ -106,7 +115,11 @@ class FormationVecEnv(VecEnv):
         if seed is None:
             seed = int(np.random.SeedSequence().generate_state(1)[0])
         self._team_seed = int(seed)
-        return [self._team_seed + b for b in range(self.num_teams) for _ in range(self.n_agents)]
+        return [
+            self._team_seed + b
+            for b in range(self.num_teams)
+            for _ in range(self.n_agents)
+        ]
 
     def reset(self) -> np.ndarray:
         """Reset every team; returns ``(num_teams * n, obs_dim [+ 2])`` float32."""
@@ -135,7 +148,8 @@ class FormationVecEnv(VecEnv):
         actions = np.asarray(self._actions, np.float64)
         if actions.shape != (self.num_envs, 2):
             raise ValueError(
-                f"actions must have shape ({self.num_envs}, 2) (one row per robot slot), "
+                f"actions must have shape ({self.num_envs}, 2) (one row per robot "
+                f"slot), "
                 f"got {actions.shape}"
             )
         actions = actions.reshape(B, n, 2)
@@ -169,7 +183,11 @@ class FormationVecEnv(VecEnv):
                     info: dict[str, Any] = {
                         "terminal_observation": final_obs[row, i],
                         "TimeLimit.truncated": truncated,
-                        "episode": {"r": float(self._returns[b, i]), "l": length, "t": elapsed},
+                        "episode": {
+                            "r": float(self._returns[b, i]),
+                            "l": length,
+                            "t": elapsed,
+                        },
                     }
                     if i == 0:
                         info["formation_episode"] = team
@@ -190,12 +208,18 @@ class FormationVecEnv(VecEnv):
             value = getattr(self.core, attr_name)
         return [value for _ in self._get_indices(indices)]
 
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+    def set_attr(
+        self, attr_name: str, value: Any, indices: VecEnvIndices = None
+    ) -> None:
         """Set an attribute of the shared core (all slots share it)."""
         setattr(self.core, attr_name, value)
 
     def env_method(
-        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+        self,
+        method_name: str,
+        *method_args: Any,
+        indices: VecEnvIndices = None,
+        **method_kwargs: Any,
     ) -> list[Any]:
         """Call a method of the shared core once; its result is repeated per slot."""
         result = getattr(self.core, method_name)(*method_args, **method_kwargs)

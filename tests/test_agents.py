@@ -19,11 +19,11 @@ from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
 from stable_baselines3.common.vec_env import VecCheckNan, VecMonitor  # noqa: E402
 
 import formation_env  # noqa: E402
-from formation_env.policy import BatchController  # noqa: E402
 from agents.controller import LearnedController, ModelLoadError, load_model  # noqa: E402
-from agents.presets import pretrained, ppo, residual_ppo  # noqa: E402
+from agents.presets import ppo, pretrained, residual_ppo  # noqa: E402
 from agents.train import TrainConfig, main, make_config, train  # noqa: E402
 from agents.vec_env import FormationVecEnv  # noqa: E402
+from formation_env.policy import BatchController  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -56,7 +56,9 @@ def tiny_config(tmp_path, **overrides) -> TrainConfig:
         env_kwargs={"max_cycles": 40},
     )
     kwargs.update(overrides)
-    return make_config(kwargs.pop("scenario", "pair"), kwargs.pop("algo", "ppo"), **kwargs)
+    return make_config(
+        kwargs.pop("scenario", "pair"), kwargs.pop("algo", "ppo"), **kwargs
+    )
 
 
 # --------------------------------------------------------------------------- VecEnv
@@ -82,8 +84,12 @@ def test_vec_env_steps_the_same_trajectories_as_the_core(scenario):
         assert len(infos) == 3 * n
         for k in np.flatnonzero(done_a):
             b, i = divmod(k, n)
-            np.testing.assert_array_equal(infos[k]["terminal_observation"], info_c["final_obs"][b, i])
-            assert infos[k]["TimeLimit.truncated"] == bool(trunc[b, 0] and not term[b, 0])
+            np.testing.assert_array_equal(
+                infos[k]["terminal_observation"], info_c["final_obs"][b, i]
+            )
+            assert infos[k]["TimeLimit.truncated"] == bool(
+                trunc[b, 0] and not term[b, 0]
+            )
             assert infos[k]["episode"]["l"] == info_c["episode"]["length"][b]
             finished += 1
     assert finished >= 3 * n * 3
@@ -108,7 +114,9 @@ def test_vec_env_passes_sb3_checks():
     assert env.env_is_wrapped(gym.Wrapper) == [False] * 12
     assert env.get_attr("n_agents", [0, 1]) == [3, 3]
     assert env.env_method("seeds", indices=[0])[0][:1] == [3]
-    model = PPO("MlpPolicy", wrapped, n_steps=16, batch_size=48, n_epochs=1, device="cpu")
+    model = PPO(
+        "MlpPolicy", wrapped, n_steps=16, batch_size=48, n_epochs=1, device="cpu"
+    )
     model.learn(64)
     mean, _ = evaluate_policy(model, wrapped, n_eval_episodes=2, warn=False)
     assert np.isfinite(mean)
@@ -116,7 +124,9 @@ def test_vec_env_passes_sb3_checks():
 
 def test_centralised_gym_env_checks_and_trains_with_make_vec_env():
     check_env(gym.make("formation_env/Pair-v0").unwrapped)
-    venv = make_vec_env("formation_env/Pair-v0", n_envs=2, env_kwargs={"max_cycles": 20})
+    venv = make_vec_env(
+        "formation_env/Pair-v0", n_envs=2, env_kwargs={"max_cycles": 20}
+    )
     model = PPO("MlpPolicy", venv, n_steps=32, batch_size=32, n_epochs=1, device="cpu")
     model.learn(64)
 
@@ -124,7 +134,9 @@ def test_centralised_gym_env_checks_and_trains_with_make_vec_env():
 def test_residual_vec_env_adds_the_bounded_residual():
     task = formation_env.vector_env(1, scenario="triangle").task
     base = StandInBase(task)
-    env = FormationVecEnv(2, base=base, residual_scale=0.3, scenario="triangle", max_cycles=25)
+    env = FormationVecEnv(
+        2, base=base, residual_scale=0.3, scenario="triangle", max_cycles=25
+    )
     core = formation_env.vector_env(2, scenario="triangle", max_cycles=25)
     env.seed(5)
     obs = env.reset()
@@ -136,7 +148,9 @@ def test_residual_vec_env_adds_the_bounded_residual():
         base_actions = base.act_batch(core_obs)
         np.testing.assert_allclose(obs[:, dim:], base_actions.reshape(-1, 2), atol=1e-6)
         residual = rng.uniform(-2, 2, (6, 2)).astype(np.float32)
-        expected = np.clip(base_actions + 0.3 * np.clip(residual, -1, 1).reshape(2, 3, 2), -1, 1)
+        expected = np.clip(
+            base_actions + 0.3 * np.clip(residual, -1, 1).reshape(2, 3, 2), -1, 1
+        )
         obs, rewards, dones, infos = env.step(residual)
         core_obs, core_rew, *_ = core.step(expected.astype(np.float32))
         np.testing.assert_allclose(obs[:, :dim], core_obs.reshape(-1, dim), atol=1e-6)
@@ -159,7 +173,13 @@ def test_residual_uses_the_vector_field_base():
 def test_training_runs_and_the_model_round_trips(tmp_path):
     result = train(tiny_config(tmp_path))
     run = tmp_path / "pair__ppo__0"
-    for name in ("model.zip", "model.json", "last_model.zip", "config.json", "evaluations.jsonl"):
+    for name in (
+        "model.zip",
+        "model.json",
+        "last_model.zip",
+        "config.json",
+        "evaluations.jsonl",
+    ):
         assert (run / name).is_file(), name
     meta = json.loads((run / "model.json").read_text())
     assert meta["algo"] == "ppo" and meta["n_agents"] == 2
@@ -167,7 +187,10 @@ def test_training_runs_and_the_model_round_trips(tmp_path):
         assert 0.0 <= meta["evaluation"][key] <= 1.0
         assert 0.0 <= meta["evaluation_vector_field"][key] <= 1.0
     assert 0.0 < meta["env_share"] < 1.0
-    rows = [json.loads(line) for line in (run / "evaluations.jsonl").read_text().splitlines()]
+    rows = [
+        json.loads(line)
+        for line in (run / "evaluations.jsonl").read_text().splitlines()
+    ]
     assert [r["timesteps"] for r in rows][:2] == [256, 512]
     assert "vector_field" in rows[0]
     assert meta["command"].startswith("formation-train --scenario pair --algo ppo")
@@ -190,10 +213,16 @@ def test_training_runs_and_the_model_round_trips(tmp_path):
 
 def test_residual_training_runs(tmp_path):
     pytest.importorskip("baselines.presets")
-    result = train(tiny_config(tmp_path, scenario="triangle", algo="residual_ppo", total_timesteps=384))
+    result = train(
+        tiny_config(
+            tmp_path, scenario="triangle", algo="residual_ppo", total_timesteps=384
+        )
+    )
     meta = result.metadata
     assert meta["algo"] == "residual_ppo" and meta["base"] == "vector_field"
-    controller = residual_ppo(formation_env.vector_env(1, scenario="triangle"), model=result.model_path)
+    controller = residual_ppo(
+        formation_env.vector_env(1, scenario="triangle"), model=result.model_path
+    )
     obs, _ = formation_env.vector_env(3, scenario="triangle").reset(seed=0)
     np.testing.assert_array_equal(controller.act_batch(obs), controller.act_batch(obs))
     with pytest.raises(ModelLoadError, match="residual_ppo model, not ppo"):
@@ -207,7 +236,7 @@ def test_resume_continues_from_the_checkpoint(tmp_path):
     with pytest.raises(FileExistsError, match="--resume"):
         train(tiny_config(tmp_path, total_timesteps=768))
     resumed = train(tiny_config(tmp_path, total_timesteps=768, resume=True))
-    # 256 from the checkpoint + 512 more; a restart from scratch would stop at 768 - 256.
+    # 256 from the checkpoint + 512 more (a restart from scratch: 768 - 256).
     assert resumed.model.num_timesteps == 768
     rows = (tmp_path / "pair__ppo__0" / "evaluations.jsonl").read_text().splitlines()
     assert [json.loads(r)["timesteps"] for r in rows] == [256, 512, 768]
@@ -234,13 +263,36 @@ def test_interrupt_writes_a_checkpoint_and_resume_finishes(tmp_path, monkeypatch
 
 
 def test_cli_trains_and_exports(tmp_path, capsys):
-    code = main([
-        "--scenario", "pair", "--total-timesteps", "256", "--num-teams", "4",
-        "--n-steps", "32", "--batch-size", "128", "--n-epochs", "1", "--eval-every", "0",
-        "--eval-episodes", "2", "--final-episodes", "2", "--no-progress-bar",
-        "--no-tensorboard", "--env-kwargs", '{"max_cycles": 40}', "--out", str(tmp_path),
-        "--export", str(tmp_path / "shipped"),
-    ])
+    code = main(
+        [
+            "--scenario",
+            "pair",
+            "--total-timesteps",
+            "256",
+            "--num-teams",
+            "4",
+            "--n-steps",
+            "32",
+            "--batch-size",
+            "128",
+            "--n-epochs",
+            "1",
+            "--eval-every",
+            "0",
+            "--eval-episodes",
+            "2",
+            "--final-episodes",
+            "2",
+            "--no-progress-bar",
+            "--no-tensorboard",
+            "--env-kwargs",
+            '{"max_cycles": 40}',
+            "--out",
+            str(tmp_path),
+            "--export",
+            str(tmp_path / "shipped"),
+        ]
+    )
     assert code == 0
     assert "pair ppo: success" in capsys.readouterr().out
     assert (tmp_path / "shipped" / "pair_ppo.zip").is_file()
@@ -265,7 +317,9 @@ def test_presets_merge_overrides():
 def test_missing_and_corrupt_model_files_get_clear_errors(tmp_path):
     task = formation_env.vector_env(1, scenario="pair").task
     missing = tmp_path / "nothing.zip"
-    with pytest.raises(ModelLoadError, match="no model file at .*nothing.zip.*formation-train"):
+    with pytest.raises(
+        ModelLoadError, match="no model file at .*nothing.zip.*formation-train"
+    ):
         LearnedController(task, missing)
     corrupt = tmp_path / "broken.zip"
     corrupt.write_bytes(b"this is not a zip file")
@@ -275,9 +329,13 @@ def test_missing_and_corrupt_model_files_get_clear_errors(tmp_path):
     with pytest.raises(ModelLoadError, match="cannot load model .*broken.zip.*corrupt"):
         LearnedController(task, corrupt)
     corrupt.with_suffix(".json").write_text("{not json")
-    with pytest.raises(ModelLoadError, match="cannot read model metadata .*broken.json"):
+    with pytest.raises(
+        ModelLoadError, match="cannot read model metadata .*broken.json"
+    ):
         LearnedController(task, corrupt)
-    with pytest.raises(ModelLoadError, match="no pretrained ppo model for scenario 'crowd30'"):
+    with pytest.raises(
+        ModelLoadError, match="no pretrained ppo model for scenario 'crowd30'"
+    ):
         ppo(formation_env.vector_env(1, scenario="crowd30"))
 
 
@@ -316,7 +374,8 @@ def test_shipped_models_load_and_act_deterministically(scenario, algo):
     joint, _ = gym_env.reset(seed=0)
     action, state = controller.predict(joint, deterministic=True)
     assert action.shape == gym_env.action_space.shape and state is None
-    np.testing.assert_array_equal(action, out[0].ravel())
+    # Same start as env 0 of the batch; one row instead of four may round differently.
+    np.testing.assert_allclose(action, out[0].ravel(), atol=1e-5)
 
 
 def test_learned_controllers_are_found_by_name():
