@@ -373,6 +373,23 @@ def _plan(config: BenchConfig, rows: dict, done: set, out: Path) -> list[Chunk]:
     return order
 
 
+def _cpu_seconds() -> float | None:
+    """CPU time of this process and its finished workers [s] (user + system).
+
+    Next to the wall time it tells how long the run takes on an idle machine with
+    these cores, whatever else was running.
+    """
+    try:
+        import resource
+    except ImportError:  # not on Windows
+        return None
+    total = 0.0
+    for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN):
+        usage = resource.getrusage(who)
+        total += usage.ru_utime + usage.ru_stime
+    return total
+
+
 def _machine() -> dict[str, Any]:
     from formation_env.bench.config import default_workers
 
@@ -504,6 +521,7 @@ def run_benchmark(
         "resumed": resume,
         "episodes_recorded": writer.recorded,
         "wall_s": wall,
+        "cpu_s": _cpu_seconds(),
         "machine": _machine(),
         "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
