@@ -55,33 +55,31 @@ def _grid(count: int) -> tuple[int, int]:
 
 
 def _rates(
-    rows: Sequence[Mapping[str, Any]], controllers, scenarios, colors, path: Path
+    rows: Sequence[Mapping[str, Any]], controllers, scenarios, path: Path
 ) -> None:
-    fig = _figure(
-        max(8.0, 0.7 * len(scenarios) * max(1, len(controllers)) / 2 + 3), 10.0
-    )
-    axes = fig.subplots(len(_RATES), 1, sharex=True)
+    # One heat map per rate, scenarios down and controllers across, each cell labelled:
+    # readable for a dozen scenarios and controllers, where grouped bars are not.
     by_key = {(r["controller"], r["scenario"]): r for r in rows}
-    x = np.arange(len(scenarios))
-    width = 0.8 / max(1, len(controllers))
+    width = max(8.0, len(_RATES) * (1.2 + 0.55 * len(controllers)))
+    fig = _figure(width, 1.6 + 0.32 * len(scenarios))
+    axes = fig.subplots(1, len(_RATES), sharey=True)
     for ax, (key, title) in zip(axes, _RATES, strict=True):
-        for k, label in enumerate(controllers):
-            values = [(by_key.get((label, s)) or {}).get(key) for s in scenarios]
-            heights = [np.nan if v is None else 100.0 * v for v in values]
-            ax.bar(
-                x - 0.4 + (k + 0.5) * width,
-                heights,
-                width,
-                label=label,
-                color=colors[label],
-            )
-        ax.set_ylabel(f"{title} [%]")
-        ax.set_ylim(0, 105)
-        ax.grid(axis="y", alpha=0.3)
-    axes[-1].set_xticks(x, scenarios, rotation=30, ha="right")
-    axes[0].legend(
-        ncols=min(6, len(controllers)), loc="lower left", bbox_to_anchor=(0, 1.02)
-    )
+        values = np.full((len(scenarios), len(controllers)), np.nan)
+        for i, scenario in enumerate(scenarios):
+            for j, label in enumerate(controllers):
+                value = (by_key.get((label, scenario)) or {}).get(key)
+                if value is not None:
+                    values[i, j] = 100.0 * value
+        # Green is good: success high, the others low.
+        cmap = "RdYlGn" if key == "success_rate" else "RdYlGn_r"
+        ax.imshow(values, cmap=cmap, vmin=0, vmax=100, aspect="auto")
+        for i in range(len(scenarios)):
+            for j in range(len(controllers)):
+                text = "n/a" if np.isnan(values[i, j]) else f"{values[i, j]:.0f}"
+                ax.text(j, i, text, ha="center", va="center", fontsize=7)
+        ax.set_xticks(range(len(controllers)), controllers, rotation=45, ha="right")
+        ax.set_yticks(range(len(scenarios)), scenarios)
+        ax.set_title(f"{title} [%]", fontsize=10)
     fig.savefig(path, dpi=110)
 
 
@@ -249,7 +247,7 @@ def write_plots(
 
     written = []
     path = plot_dir / "rates.png"
-    _rates(rows, controllers, scenarios, colors, path)
+    _rates(rows, controllers, scenarios, path)
     written.append(path)
     path = plot_dir / "min_distance.png"
     _min_distance(traces, controllers, scenarios, colors, path)
