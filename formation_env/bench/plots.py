@@ -117,7 +117,15 @@ def _min_distance(traces, controllers, scenarios, colors, path: Path) -> None:
         ax.grid(alpha=0.3)
     for ax in axes[len(scenarios) :]:
         ax.set_visible(False)
-    handles, labels = axes[0].get_legend_handles_labels()
+    # Every controller once, even one that only some scenarios have (a learned one).
+    legend: dict[str, Any] = {}
+    for ax in axes[: len(scenarios)]:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            legend.setdefault(label, handle)
+    labels = [c for c in controllers if c in legend] + [
+        k for k in legend if k not in controllers
+    ]
+    handles = [legend[k] for k in labels]
     if handles:
         fig.legend(
             handles, labels, loc="outside upper center", ncols=min(8, len(labels))
