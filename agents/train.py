@@ -732,9 +732,9 @@ def main(argv: list[str] | None = None) -> int:
         dest.mkdir(parents=True, exist_ok=True)
         stem = dest / f"{cfg.scenario}_{cfg.algo}"
         shutil.copyfile(result.model_path, stem.with_suffix(".zip"))
-        shutil.copyfile(
-            result.model_path.with_suffix(".json"), stem.with_suffix(".json")
-        )
+        # The output folder is a local path; a shipped model should not carry it.
+        exported = dict(meta, train_config=dict(meta["train_config"], out="runs"))
+        stem.with_suffix(".json").write_text(json.dumps(exported, indent=2) + "\n")
         print(f"exported to {stem.with_suffix('.zip')}")
     return 0
 
