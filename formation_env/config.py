@@ -60,7 +60,9 @@ class EnvConfig:
         heading_noise: std of the measured headings [rad].
         actuation_noise: relative std of each wheel's speed per step [-].
         command_delay: commands take effect this many steps late.
-        reward_progress: weight of the decrease of the robot's error, per ``d``.
+        reward_progress: weight of the decrease of the robot's error, per ``d``. The
+            defaults (5, 1, 50, 0.001, 0.1) train PPO; with a control cost of the order
+            of the progress reward per step, PPO learns to stand still.
         reward_distance: weight of the penalty for entering another robot's circle
             ``d`` (per unit of relative depth).
         reward_collision: penalty per step for a robot whose body overlaps another's.
@@ -94,10 +96,10 @@ class EnvConfig:
     heading_noise: float = 0.0
     actuation_noise: float = 0.0
     command_delay: int = 0
-    reward_progress: float = 1.0
+    reward_progress: float = 5.0
     reward_distance: float = 1.0
-    reward_collision: float = 10.0
-    reward_control: float = 0.01
+    reward_collision: float = 50.0
+    reward_control: float = 0.001
     reward_formation: float = 0.1
 
     def to_kwargs(self) -> dict[str, Any]:

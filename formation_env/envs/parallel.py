@@ -61,7 +61,7 @@ positions of the others (2(n-1), m), their desired relative positions ``c_ij``
 Per robot ``i``, per step: ``reward_progress * (e_i(t-1) - e_i(t)) / d`` (``e_i`` the
 largest error of ``i``'s graph edges, m) ``- reward_distance * sum_j max(0, 1 - r_ij / d)``
 ``- reward_collision * [i's body overlaps another]`` ``- reward_control * ||a_i||^2``
-``+ reward_formation * [formation error <= 0.05 d]``. Defaults 1, 1, 10, 0.01, 0.1.
+``+ reward_formation * [formation error <= 0.05 d]``. Defaults 5, 1, 50, 0.001, 0.1.
 
 ## Starting State
 
