@@ -44,6 +44,7 @@ PREFERRED_ORDER = (
     "vector_field",
     "vector_field_eps0",
     "khatib",
+    "khatib_printed",
     "cbf",
     "ppo",
     "residual_ppo",
