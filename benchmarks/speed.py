@@ -159,7 +159,7 @@ def _vmas_scenario_class() -> type:
     from vmas.simulator.scenario import BaseScenario
 
     class DiffDriveTeam(BaseScenario):
-        """N agents with VMAS's ``DiffDrive`` dynamics; trivial observation, zero reward."""
+        """N agents with VMAS's ``DiffDrive``; trivial observation, zero reward."""
 
         def make_world(self, batch_dim: int, device: Any, **kwargs: Any) -> World:
             n_agents = kwargs.pop("n_agents", 3)
@@ -320,10 +320,11 @@ def markdown(result: dict[str, Any]) -> str:
     ]
     for row in result["parallel"]:
         target = TARGET_MPE.get(row["n_agents"])
+        goal = f">= {target:g}x" if target else ""
+        ours, peer = row["formation_env"], row["mpe2"]
         out.append(
-            f"| {row['n_agents']} | {_fmt(row['formation_env'])} | {_fmt(row['mpe2'])} | "
-            f"{_ratio(row['formation_env'], row['mpe2'])} | "
-            f"{'>= %gx' % target if target else ''} |"
+            f"| {row['n_agents']} | {_fmt(ours)} | {_fmt(peer)} | "
+            f"{_ratio(ours, peer)} | {goal} |"
         )
     collide = " (collisions on)" if s["vmas_collide"] else ""
     out += [
@@ -417,9 +418,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             result["vector"].append(row)
             del sides
             gc.collect()
+            elapsed = time.perf_counter() - start
             print(
-                f"[vector] N={n} B={batch}: {row}  ({time.perf_counter() - start:.0f} s)",
-                file=sys.stderr,
+                f"[vector] N={n} B={batch}: {row}  ({elapsed:.0f} s)", file=sys.stderr
             )
     result["settings"]["wall_s"] = time.perf_counter() - start
     return result
@@ -449,7 +450,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--vmas-collide",
         action="store_true",
-        help="turn on VMAS's pairwise collision physics (off by default: a minimal scenario)",
+        help="turn on VMAS's pairwise collisions (off by default: a minimal scenario)",
     )
     args = parser.parse_args(argv)
     if args.rounds is None:
