@@ -79,6 +79,9 @@ class TrainConfig:
     """Run folder; default ``<scenario>__<algo>__<seed>`` (stable for resuming)."""
     resume: bool = False
     """Continue the run folder's latest checkpoint instead of starting over."""
+    init_from: str | None = None
+    """Start from the weights of this model file (a ``model.zip`` of the same scenario
+    and algo) instead of random ones; optimiser, step count and history start fresh."""
     num_teams: int = 32
     """Environments stepped together; the batch holds ``num_teams * n`` robot slots."""
     env_kwargs: dict = field(default_factory=dict)
@@ -312,8 +315,39 @@ def _metadata(cfg: TrainConfig, task: Any, extra: dict[str, Any]) -> dict[str, A
         "base_params": {},
         "train_config": asdict(cfg),
         "command": _command(cfg),
+        "init_from_sha256": _sha256(cfg.init_from) if cfg.init_from else None,
         "versions": _versions(),
     } | extra
+
+
+def _sha256(path: str | Path) -> str:
+    """SHA-256 of a file (identifies the model a fine-tuning run started from)."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _load_init_weights(model: Any, path: str | Path, cfg: TrainConfig) -> None:
+    """Copy the policy weights of the model file ``path`` into ``model``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: the file is not a model of ``cfg``'s scenario and algo (another
+            observation layout or network).
+    """
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"--init-from: no model file {path}")
+    _, params, _ = load_from_zip_file(path, device="cpu", print_system_info=False)
+    try:
+        model.policy.load_state_dict(params["policy"])
+    except (KeyError, RuntimeError, TypeError) as error:
+        raise ValueError(
+            f"--init-from: {path} is not a {cfg.scenario} {cfg.algo} model with "
+            f"net_arch {cfg.net_arch}: {error}"
+        ) from None
 
 
 def _save_model(model: Any, path: Path, metadata: dict[str, Any]) -> None:
@@ -562,6 +596,8 @@ def train(cfg: TrainConfig) -> RunResult:
             "baseline": baseline,
         }
         model = build_model(cfg, env)
+        if cfg.init_from:
+            _load_init_weights(model, cfg.init_from, cfg)
         # PPO(seed=...) seeded the env with `seed` (team b -> seed + b), which would
         # reuse evaluation seeds; the training teams start at TRAIN_SEED_BASE instead.
         env.seed(train_seed)
@@ -685,7 +721,7 @@ def _parser() -> argparse.ArgumentParser:
             parser.add_argument(flag, type=int, nargs="+", help=help_text)
         elif f.name == "target_kl":
             parser.add_argument(flag, type=float, help=help_text)
-        elif f.name == "run_name":
+        elif f.name in ("run_name", "init_from"):
             parser.add_argument(flag, type=str, help=help_text)
         else:
             parser.add_argument(flag, type=type(default), help=help_text)

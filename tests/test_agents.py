@@ -242,6 +242,44 @@ def test_resume_continues_from_the_checkpoint(tmp_path):
     assert [json.loads(r)["timesteps"] for r in rows] == [256, 512, 768]
 
 
+def test_init_from_starts_from_a_models_weights(tmp_path):
+    from agents.train import _load_init_weights, _sha256, build_model
+
+    first = train(tiny_config(tmp_path, total_timesteps=256, run_name="first"))
+    # The loader copies the policy weights into a fresh model.
+    cfg = tiny_config(tmp_path, run_name="probe", seed=5)
+    env = FormationVecEnv(cfg.num_teams, scenario="pair", **cfg.env_kwargs)
+    fresh = build_model(cfg, env)
+    _load_init_weights(fresh, first.model_path, cfg)
+    saved, _ = load_model(first.model_path)
+    for key, value in saved.policy.state_dict().items():
+        torch.testing.assert_close(fresh.policy.state_dict()[key], value)
+    # A run started from it records the file and its hash in the command/metadata.
+    result = train(
+        tiny_config(
+            tmp_path,
+            total_timesteps=256,
+            run_name="tuned",
+            init_from=str(first.model_path),
+        )
+    )
+    meta = result.metadata
+    assert f"--init-from {first.model_path}" in meta["command"]
+    assert meta["init_from_sha256"] == _sha256(first.model_path)
+    assert meta["train_config"]["init_from"] == str(first.model_path)
+    with pytest.raises(FileNotFoundError, match="--init-from"):
+        train(tiny_config(tmp_path, run_name="missing", init_from="nope.zip"))
+    with pytest.raises(ValueError, match="not a triangle ppo model"):
+        train(
+            tiny_config(
+                tmp_path,
+                scenario="triangle",
+                run_name="wrong",
+                init_from=str(first.model_path),
+            )
+        )
+
+
 def test_interrupt_writes_a_checkpoint_and_resume_finishes(tmp_path, monkeypatch):
     calls = {"n": 0}
     original = FormationVecEnv.step_wait
