@@ -37,9 +37,9 @@ import ast
 import dataclasses
 import inspect
 import json
-import shutil
 import sys
 import time
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -521,6 +521,33 @@ def build_model(cfg: TrainConfig, env: Any) -> Any:
     )
 
 
+def export_model(source: Path, target: Path) -> Path:
+    """Copy a saved SB3 model for shipping, without the run's local paths.
+
+    SB3 stores the TensorBoard folder of the run (an absolute local path) in the
+    model's ``data`` entry; a shipped model should not carry it, and loading never
+    needs it.
+
+    Args:
+        source: the run's ``model.zip``.
+        target: where to write the copy.
+
+    Returns:
+        ``target``.
+    """
+    with zipfile.ZipFile(source) as zin, zipfile.ZipFile(
+        target, "w", compression=zipfile.ZIP_DEFLATED
+    ) as zout:
+        for item in zin.infolist():
+            payload = zin.read(item.filename)
+            if item.filename == "data":
+                data = json.loads(payload)
+                data["tensorboard_log"] = None
+                payload = json.dumps(data, indent=4).encode()
+            zout.writestr(item, payload)
+    return target
+
+
 def train(cfg: TrainConfig) -> RunResult:
     """Run one training run end to end (see the module docstring).
 
@@ -767,7 +794,7 @@ def main(argv: list[str] | None = None) -> int:
         dest = Path(export)
         dest.mkdir(parents=True, exist_ok=True)
         stem = dest / f"{cfg.scenario}_{cfg.algo}"
-        shutil.copyfile(result.model_path, stem.with_suffix(".zip"))
+        export_model(result.model_path, stem.with_suffix(".zip"))
         # The output folder is a local path; a shipped model should not carry it.
         exported = dict(meta, train_config=dict(meta["train_config"], out="runs"))
         stem.with_suffix(".json").write_text(json.dumps(exported, indent=2) + "\n")

@@ -425,3 +425,19 @@ def test_learned_controllers_are_found_by_name():
     assert load_controller("ppo", env).name == "ppo"
     with pytest.raises(ModelLoadError, match="trained for 3 robots"):
         ppo(env, model=pretrained()[("triangle", "ppo")])
+
+
+def test_shipped_models_carry_no_local_paths():
+    import json
+    import zipfile
+    from pathlib import Path
+
+    import agents
+
+    folder = Path(agents.__file__).parent / "pretrained"
+    zips = sorted(folder.glob("*.zip"))
+    assert zips
+    for path in zips:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+        assert data["tensorboard_log"] is None, path.name
