@@ -58,7 +58,9 @@ def gym_id(scenario: str) -> str:
 
 
 _ENTRY_POINT = "formation_env.envs.single:FormationEnv"
-GYM_IDS = {"formation_env/Formation-v0": None} | {gym_id(name): name for name in CANONICAL}
+GYM_IDS = {"formation_env/Formation-v0": None} | {
+    gym_id(name): name for name in CANONICAL
+}
 """Registered gym id -> scenario (``None`` for the generic id that takes ``scenario=``)."""
 
 for _id, _scenario in GYM_IDS.items():

@@ -117,7 +117,9 @@ def _positive(name: str, value: Any, fix: str = "") -> float:
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a number, got {value!r}") from None
     if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be positive and finite, got {name} = {value}{fix}")
+        raise ValueError(
+            f"{name} must be positive and finite, got {name} = {value}{fix}"
+        )
     return value
 
 
@@ -133,12 +135,18 @@ def _non_negative(name: str, value: Any) -> float:
 
 def _choice(name: str, value: Any, options: tuple) -> Any:
     if value not in options:
-        raise ValueError(f"{name} must be one of {list(options)}, got {name} = {value!r}")
+        raise ValueError(
+            f"{name} must be one of {list(options)}, got {name} = {value!r}"
+        )
     return value
 
 
 def _integer(name: str, value: Any, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, np.integer))
+        or value < low
+    ):
         raise ValueError(f"{name} must be an integer >= {low}, got {name} = {value!r}")
     return int(value)
 
@@ -155,7 +163,9 @@ def make_config(**kwargs: Any) -> EnvConfig:
         hints = []
         for key in unknown:
             close = difflib.get_close_matches(key, _FIELDS, n=1)
-            hints.append(f"{key!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+            hints.append(
+                f"{key!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
+            )
         raise ValueError(
             f"unknown keyword argument(s) {', '.join(hints)}; valid ones are "
             f"{sorted(_FIELDS)}"
@@ -170,15 +180,29 @@ def make_config(**kwargs: Any) -> EnvConfig:
             )
     if cfg.n_agents is not None:
         _integer("n_agents", cfg.n_agents, 2)
-    for name in ("dt", "u_max", "ell", "wheel_radius", "axle_length", "wheel_speed_max",
-                 "body_radius"):
+    for name in (
+        "dt",
+        "u_max",
+        "ell",
+        "wheel_radius",
+        "axle_length",
+        "wheel_speed_max",
+        "body_radius",
+    ):
         _positive(name, getattr(cfg, name))
     for name in ("d", "spacing", "spawn_radius"):
         if getattr(cfg, name) is not None:
             _positive(name, getattr(cfg, name))
-    for name in ("position_noise", "heading_noise", "actuation_noise", "reward_progress",
-                 "reward_distance", "reward_collision", "reward_control",
-                 "reward_formation"):
+    for name in (
+        "position_noise",
+        "heading_noise",
+        "actuation_noise",
+        "reward_progress",
+        "reward_distance",
+        "reward_collision",
+        "reward_control",
+        "reward_formation",
+    ):
         _non_negative(name, getattr(cfg, name))
     _integer("command_delay", cfg.command_delay, 0)
     if cfg.max_cycles is not None:
@@ -198,7 +222,9 @@ def make_config(**kwargs: Any) -> EnvConfig:
         _choice("formation", cfg.formation, SHAPES)
     for name in ("terminate_on_collision", "terminate_on_success"):
         if not isinstance(getattr(cfg, name), (bool, np.bool_)):
-            raise ValueError(f"{name} must be true or false, got {getattr(cfg, name)!r}")
+            raise ValueError(
+                f"{name} must be true or false, got {getattr(cfg, name)!r}"
+            )
     if cfg.dt > 1.0:
         raise ValueError(f"dt is in seconds and must be at most 1, got dt = {cfg.dt}")
     return cfg

@@ -87,7 +87,11 @@ class FormationCore:
         autoreset: bool = True,
         **kwargs: Any,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        if (
+            isinstance(num_envs, bool)
+            or not isinstance(num_envs, (int, np.integer))
+            or num_envs < 1
+        ):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.config = config if config is not None else make_config(**kwargs)
         self.task: TaskInfo
@@ -119,7 +123,7 @@ class FormationCore:
         for i in range(n):
             found = np.flatnonzero(self._mask[i])
             slots[i, : len(found)] = found
-            slots[i, len(found):] = found[0]
+            slots[i, len(found) :] = found[0]
             weights[i, : len(found)] = 1.0
         self._nbr_slots, self._nbr_weights = slots, weights
         self._nbr_desired = self._desired[rows, slots]  # (n, width, 2)
@@ -128,12 +132,16 @@ class FormationCore:
         self._sl = slices
         # Constant parts of the observation, copied into every new observation.
         self._obs_template = np.zeros((n, self.obs_dim), dtype=np.float32)
-        self._obs_template[:, slices["desired_relative_positions"]] = self._desired.reshape(n, -1)
+        self._obs_template[:, slices["desired_relative_positions"]] = (
+            self._desired.reshape(n, -1)
+        )
         self._obs_template[:, slices["neighbour_mask"]] = self._mask
         self._obs_template[:, slices["min_distance"]] = task.d
         if self._point:
             self._obs_template[:, slices["heading"]] = (1.0, 0.0)
-            self._obs_template[:, slices["relative_headings"]] = np.tile((1.0, 0.0), n - 1)
+            self._obs_template[:, slices["relative_headings"]] = np.tile(
+                (1.0, 0.0), n - 1
+            )
         self._noisy_obs = cfg.position_noise > 0 or cfg.heading_noise > 0
         self._unicycle_scale = np.array([task.v_max, task.omega_max])
         self.max_cycles = task.max_cycles
@@ -237,7 +245,9 @@ class FormationCore:
             )
         return [int(s) for s in seeds]
 
-    def _parse_options(self, options: dict | None) -> tuple[np.ndarray | None, float | None]:
+    def _parse_options(
+        self, options: dict | None
+    ) -> tuple[np.ndarray | None, float | None]:
         if options is None:
             return None, None
         if not isinstance(options, dict):
@@ -285,7 +295,10 @@ class FormationCore:
         return poses, spawn_radius
 
     def _reset_envs(
-        self, envs: np.ndarray, initial: np.ndarray | None = None, spawn_radius: float | None = None
+        self,
+        envs: np.ndarray,
+        initial: np.ndarray | None = None,
+        spawn_radius: float | None = None,
     ) -> None:
         rngs = self.rngs
         task = self.task
@@ -293,9 +306,13 @@ class FormationCore:
             if initial is not None:
                 poses = initial[b]
             elif self.scenario is not None:
-                poses = self.scenario.sample_start(rngs[b], task.formation, task.ell, spawn_radius)
+                poses = self.scenario.sample_start(
+                    rngs[b], task.formation, task.ell, spawn_radius
+                )
             else:
-                radius = spawn_radius or max(0.5, 2.0 * np.abs(task.formation.offsets).max())
+                radius = spawn_radius or max(
+                    0.5, 2.0 * np.abs(task.formation.offsets).max()
+                )
                 poses = random_start(rngs[b], task.formation, task.ell, radius)
             self.poses[b] = poses
         if self._point:
@@ -349,7 +366,9 @@ class FormationCore:
             )
         return arr
 
-    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Advance every running environment by one sample period ``dt``.
 
         Args:
@@ -390,8 +409,10 @@ class FormationCore:
         task, cfg = self.task, self.config
         if task.action_type == "front_point":
             u = a * task.u_max
-            commands = u if self._point else kinematics.front_point_velocity_to_unicycle(
-                u, theta, self._ell
+            commands = (
+                u
+                if self._point
+                else kinematics.front_point_velocity_to_unicycle(u, theta, self._ell)
             )
         else:
             commands = a * self._unicycle_scale
@@ -413,13 +434,17 @@ class FormationCore:
                 commands, task.wheel_radius, task.axle_length, task.wheel_speed_max
             )
             if cfg.actuation_noise:
-                wheels = kinematics.wheel_speeds(commands, task.wheel_radius, task.axle_length)
+                wheels = kinematics.wheel_speeds(
+                    commands, task.wheel_radius, task.axle_length
+                )
                 noise = self._normal(sub, wheels.shape[1:])
                 wheels = wheels * (1.0 + cfg.actuation_noise * noise)
                 commands = kinematics.wheel_speeds_to_unicycle(
                     wheels, task.wheel_radius, task.axle_length
                 )
-            new_poses = kinematics.step_unicycle(poses, commands, task.dt, cfg.integrator)
+            new_poses = kinematics.step_unicycle(
+                poses, commands, task.dt, cfg.integrator
+            )
         alpha, m = self._evaluate(new_poses)
         t = self.t[sub] + 1
         inv_n = 1.0 / self.n_agents
@@ -454,13 +479,17 @@ class FormationCore:
         self._ep_effort[sub] += np.einsum("bij,bij->b", u, u) * (task.dt * inv_n)
         self._ep_path[sub] += mean_step
         self._ep_return[sub] += rewards.sum(axis=1) * inv_n
-        self._ep_min_ratio[sub] = np.minimum(self._ep_min_ratio[sub], m["min_distance_ratio"])
+        self._ep_min_ratio[sub] = np.minimum(
+            self._ep_min_ratio[sub], m["min_distance_ratio"]
+        )
         self._ep_collision[sub] |= m["collision"]
         self._ep_violation[sub] |= m["violation"]
         last_bad = self._ep_last_bad[sub]
         self._ep_last_bad[sub] = np.where(m["formation_error"] > self._tol, t, last_bad)
         # Only the last 10 % of front-point speeds matter (trapped): a ring buffer.
-        self._speeds[self._rows[sub], (t - 1) % self._window] = mean_step * (1.0 / task.dt)
+        self._speeds[self._rows[sub], (t - 1) % self._window] = mean_step * (
+            1.0 / task.dt
+        )
 
         self.poses[sub] = new_poses
         self._alpha[sub] = alpha
@@ -514,11 +543,16 @@ class FormationCore:
         """``(alpha_j - alpha_i) - c_ij`` over each robot's neighbour slots ``(b, n, width, 2)``."""
         if self._complete:
             return rel - self._desired
-        return rel[:, np.arange(self.n_agents)[:, None], self._nbr_slots] - self._nbr_desired
+        return (
+            rel[:, np.arange(self.n_agents)[:, None], self._nbr_slots]
+            - self._nbr_desired
+        )
 
     def _evaluate(self, poses: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Metrics of DESIGN section 5 for poses ``(b, n, 3)``; also returns ``alpha``."""
-        alpha = poses[..., :2] if self._point else kinematics.front_point(poses, self._ell)
+        alpha = (
+            poses[..., :2] if self._point else kinematics.front_point(poses, self._ell)
+        )
         rel = alpha[:, self._others] - alpha[:, :, None]  # (b, n, n-1, 2)
         dist2 = np.einsum("bijk,bijk->bij", rel, rel)
         err_vec = self._edge_errors(rel)
@@ -557,7 +591,11 @@ class FormationCore:
     def _store_metrics(self, sub: Any, m: dict[str, np.ndarray]) -> None:
         if not self._metrics:
             B = self.num_envs
-            for key in STEP_INFO_KEYS[:-1] + ("agent_error", "agent_min_distance", "agent_collision"):
+            for key in STEP_INFO_KEYS[:-1] + (
+                "agent_error",
+                "agent_min_distance",
+                "agent_collision",
+            ):
                 value = m[key]
                 self._metrics[key] = np.zeros((B,) + value.shape[1:], dtype=value.dtype)
         for key, store in self._metrics.items():
@@ -621,7 +659,9 @@ class FormationCore:
                 theta = np.zeros_like(theta)
             else:
                 theta = theta + cfg.heading_noise * noise[..., 2]
-                measured = measured + self._ell * np.stack((np.cos(theta), np.sin(theta)), -1)
+                measured = measured + self._ell * np.stack(
+                    (np.cos(theta), np.sin(theta)), -1
+                )
             rel = measured[:, self._others] - measured[:, :, None]
             err_vec = self._edge_errors(rel)
         in_place = isinstance(sub, slice)
@@ -654,4 +694,3 @@ class FormationCore:
     def seeds(self) -> list[int | None]:
         """The seed each environment was last seeded with (``None`` if unseeded)."""
         return list(self._seeds)
-

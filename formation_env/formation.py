@@ -105,7 +105,9 @@ class FormationSpec:
         if n < 2:
             raise ValueError(f"a formation needs at least 2 robots, got n = {n}")
         if not np.all(np.isfinite(offsets)):
-            raise ValueError(f"formation offsets must be finite, got {offsets.tolist()}")
+            raise ValueError(
+                f"formation offsets must be finite, got {offsets.tolist()}"
+            )
         adjacency = np.array(self.adjacency, dtype=bool)
         if adjacency.shape != (n, n):
             raise ValueError(
@@ -124,7 +126,9 @@ class FormationSpec:
             )
         d = float(self.d)
         if not np.isfinite(d) or d <= 0:
-            raise ValueError(f"d must be a positive distance in metres, got d = {self.d}")
+            raise ValueError(
+                f"d must be a positive distance in metres, got d = {self.d}"
+            )
         gaps = np.linalg.norm(offsets[:, None] - offsets[None], axis=-1)
         np.fill_diagonal(gaps, np.inf)
         if gaps.min() < d * (1.0 - 1e-9):
@@ -207,7 +211,9 @@ class FormationSpec:
             raise ValueError(f"n_agents must be an integer >= 2, got {n!r}")
         spacing = d if spacing is None else float(spacing)
         if not np.isfinite(spacing) or spacing <= 0:
-            raise ValueError(f"spacing must be a positive distance in metres, got {spacing}")
+            raise ValueError(
+                f"spacing must be a positive distance in metres, got {spacing}"
+            )
         if shape == "polygon":
             offsets = _line(2, spacing) if n == 2 else _regular_polygon(n, spacing)
         elif shape == "line":
@@ -231,7 +237,7 @@ class FormationSpec:
             "name": self.name,
             "d": self.d,
             "offsets": self.offsets.tolist(),
-            "edges": [[int(i), int(j)] for i, j in zip(*self.edges)],
+            "edges": [[int(i), int(j)] for i, j in zip(*self.edges, strict=True)],
         }
 
 

@@ -256,13 +256,19 @@ def wheel_speeds_to_unicycle(
     """
     right, left = wheels[..., 0], wheels[..., 1]
     return np.stack(
-        (0.5 * wheel_radius * (right + left), wheel_radius * (right - left) / axle_length),
+        (
+            0.5 * wheel_radius * (right + left),
+            wheel_radius * (right - left) / axle_length,
+        ),
         axis=-1,
     )
 
 
 def limit_wheel_speeds(
-    commands: np.ndarray, wheel_radius: float, axle_length: float, wheel_speed_max: float
+    commands: np.ndarray,
+    wheel_radius: float,
+    axle_length: float,
+    wheel_speed_max: float,
 ) -> np.ndarray:
     """Saturate unicycle commands at the wheel-speed limit, keeping the curvature.
 
@@ -280,9 +286,9 @@ def limit_wheel_speeds(
     """
     if not np.isfinite(wheel_speed_max):
         return commands
-    peak = (
-        np.abs(commands[..., 0]) + 0.5 * axle_length * np.abs(commands[..., 1])
-    ) * (1.0 / wheel_radius)
+    peak = (np.abs(commands[..., 0]) + 0.5 * axle_length * np.abs(commands[..., 1])) * (
+        1.0 / wheel_radius
+    )
     if peak.size == 0 or peak.max() <= wheel_speed_max:
         return commands  # the common case: nothing saturates
     scale = np.minimum(1.0, wheel_speed_max / np.maximum(peak, 1e-300))
@@ -311,4 +317,6 @@ def front_point_velocity_to_action(
     c, s = heading[..., 0], heading[..., 1]
     v = c * u[..., 0] + s * u[..., 1]
     omega = (c * u[..., 1] - s * u[..., 0]) / task.ell
-    return np.stack((v / task.v_max, omega / task.omega_max), axis=-1).astype(np.float32)
+    return np.stack((v / task.v_max, omega / task.omega_max), axis=-1).astype(
+        np.float32
+    )

@@ -100,7 +100,8 @@ class ObsLayout:
     def describe(self) -> list[tuple[str, int, int, tuple[int, ...]]]:
         """Rows ``(name, start, stop, shape)`` for documentation tables."""
         return [
-            (name, s.start, s.stop, self.fields[name]) for name, s in self.slices.items()
+            (name, s.start, s.stop, self.fields[name])
+            for name, s in self.slices.items()
         ]
 
     def others(self) -> np.ndarray:

@@ -110,7 +110,9 @@ class BatchController:
         """Actions for a ``ParallelEnv``: observations and actions keyed by agent."""
         missing = [a for a in self.agents if a not in observations]
         if missing:
-            raise KeyError(f"observations lack agents {missing}; expected {self.agents}")
+            raise KeyError(
+                f"observations lack agents {missing}; expected {self.agents}"
+            )
         batch = np.stack([observations[a] for a in self.agents])[None]
         actions = self.act_batch(batch)[0]
         return {a: actions[i] for i, a in enumerate(self.agents)}
@@ -127,7 +129,10 @@ class BatchController:
         Args:
             observation: joint observation ``(n * obs_dim,)`` or a batch
                 ``(B, n * obs_dim)``.
-            state, episode_start, deterministic: accepted for SB3 compatibility.
+            state: recurrent state; unused (these controllers are stateless).
+            episode_start: episode-start flags; unused.
+            deterministic: accepted for SB3 compatibility; every controller of this
+                package is deterministic (learned ones act on the distribution mean).
 
         Returns:
             ``(joint action (2 n,) or (B, 2 n), None)``.
@@ -150,6 +155,7 @@ class BatchController:
         return (actions[0] if single else actions), None
 
     def __call__(self, observations: np.ndarray) -> np.ndarray:
+        """Same as :meth:`act_batch`."""
         return self.act_batch(observations)
 
     def __repr__(self) -> str:
@@ -167,11 +173,15 @@ def _resolve(name: str) -> Callable[..., BatchController]:
         try:
             module = importlib.import_module(module_name)
         except ImportError as error:
-            raise ValueError(f"cannot import {module_name!r} for controller {name!r}: {error}") from error
+            raise ValueError(
+                f"cannot import {module_name!r} for controller {name!r}: {error}"
+            ) from error
         try:
             return getattr(module, attr)
         except AttributeError:
-            raise ValueError(f"module {module_name!r} has no attribute {attr!r}") from None
+            raise ValueError(
+                f"module {module_name!r} has no attribute {attr!r}"
+            ) from None
     found = available_controllers()
     if name not in found:
         import difflib

@@ -77,11 +77,17 @@ class Scenario:
         d = self.d if d is None else float(d)
         if isinstance(self.shape, str):
             spec = FormationSpec.shape(
-                self.shape, self.n_agents, d, spacing=self.spacing_factor * d, graph=self.graph
+                self.shape,
+                self.n_agents,
+                d,
+                spacing=self.spacing_factor * d,
+                graph=self.graph,
             )
         else:
             offsets = np.asarray(self.shape, dtype=float) * (d / self.d)
-            spec = FormationSpec.from_offsets(offsets, d, graph=self.graph or "complete")
+            spec = FormationSpec.from_offsets(
+                offsets, d, graph=self.graph or "complete"
+            )
         return FormationSpec(spec.offsets, spec.adjacency, spec.d, self.name)
 
     def sample_start(
@@ -101,7 +107,11 @@ class Scenario:
 
 
 def sample_separated_points(
-    rng: np.random.Generator, n: int, radius: float, separation: float, tries: int = 2000
+    rng: np.random.Generator,
+    n: int,
+    radius: float,
+    separation: float,
+    tries: int = 2000,
 ) -> np.ndarray:
     """Draw ``n`` points uniformly in a disc, pairwise at least ``separation`` apart.
 
@@ -134,7 +144,9 @@ def sample_separated_points(
     return points
 
 
-def _poses_from_front_points(alpha: np.ndarray, theta: np.ndarray, ell: float) -> np.ndarray:
+def _poses_from_front_points(
+    alpha: np.ndarray, theta: np.ndarray, ell: float
+) -> np.ndarray:
     return np.column_stack(
         (alpha[:, 0] - ell * np.cos(theta), alpha[:, 1] - ell * np.sin(theta), theta)
     )
@@ -233,8 +245,14 @@ register_scenario(
     )
 )
 register_scenario(
-    Scenario("pair", "Two robots side by side at spacing d, random start", 2,
-             shape="line", max_cycles=1500, spawn_radius=0.4)
+    Scenario(
+        "pair",
+        "Two robots side by side at spacing d, random start",
+        2,
+        shape="line",
+        max_cycles=1500,
+        spawn_radius=0.4,
+    )
 )
 register_scenario(
     Scenario(
@@ -250,13 +268,24 @@ register_scenario(
     Scenario("triangle", "Equilateral triangle, side = d (the paper's tight case)", 3)
 )
 register_scenario(
-    Scenario("triangle_loose", "Equilateral triangle, side = 1.5 d", 3, spacing_factor=1.5)
+    Scenario(
+        "triangle_loose", "Equilateral triangle, side = 1.5 d", 3, spacing_factor=1.5
+    )
 )
 register_scenario(Scenario("square", "Square, side = d", 4))
-register_scenario(Scenario("pentagon", "Regular pentagon, side = d", 5, spawn_radius=0.6))
+register_scenario(
+    Scenario("pentagon", "Regular pentagon, side = d", 5, spawn_radius=0.6)
+)
 register_scenario(Scenario("hexagon", "Regular hexagon, side = d", 6, spawn_radius=0.6))
-register_scenario(Scenario("line", "Four robots in a line, spacing d, path graph", 4,
-                           shape="line", spawn_radius=0.6))
+register_scenario(
+    Scenario(
+        "line",
+        "Four robots in a line, spacing d, path graph",
+        4,
+        shape="line",
+        spawn_radius=0.6,
+    )
+)
 register_scenario(
     Scenario(
         "swap",
@@ -268,14 +297,27 @@ register_scenario(
     )
 )
 register_scenario(
-    Scenario("crowd10", "Ten robots into a grid of spacing 1.5 d, nearest-neighbour graph",
-             10, shape="grid", spacing_factor=1.5, max_cycles=3000, spawn_radius=1.0)
+    Scenario(
+        "crowd10",
+        "Ten robots into a grid of spacing 1.5 d, nearest-neighbour graph",
+        10,
+        shape="grid",
+        spacing_factor=1.5,
+        max_cycles=3000,
+        spawn_radius=1.0,
+    )
 )
 register_scenario(
-    Scenario("crowd30", "Thirty robots into a grid of spacing 1.5 d, nearest-neighbour graph",
-             30, shape="grid", spacing_factor=1.5, max_cycles=4000, spawn_radius=1.6)
+    Scenario(
+        "crowd30",
+        "Thirty robots into a grid of spacing 1.5 d, nearest-neighbour graph",
+        30,
+        shape="grid",
+        spacing_factor=1.5,
+        max_cycles=4000,
+        spawn_radius=1.6,
+    )
 )
-
 
 
 def pseudo_saddle_start(

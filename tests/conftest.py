@@ -9,7 +9,9 @@ import pytest
 
 def pytest_addoption(parser):
     parser.addoption(
-        "--runslow", action="store_true", default=False,
+        "--runslow",
+        action="store_true",
+        default=False,
         help="also run tests marked slow (training runs, large sweeps)",
     )
 

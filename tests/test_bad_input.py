@@ -41,8 +41,13 @@ def test_invalid_kwargs(kwargs, match):
 
 def _snapshot(env):
     core = env.core
-    return (core.poses.copy(), core.t.copy(), core.observations,
-            copy.deepcopy(core.rngs[0].bit_generator.state), list(env.agents))
+    return (
+        core.poses.copy(),
+        core.t.copy(),
+        core.observations,
+        copy.deepcopy(core.rngs[0].bit_generator.state),
+        list(env.agents),
+    )
 
 
 def _same(a, b):
@@ -55,14 +60,24 @@ def _same(a, b):
     [
         ([0.0, 0.0], TypeError, "must be a dict"),
         ({"robot_0": [0, 0]}, KeyError, "missing"),
-        ({"robot_0": [0, 0], "robot_1": [0, 0], "robot_9": [0, 0]}, KeyError, "unknown"),
-        ({"robot_0": [0, 0], "robot_1": [0, 0, 0]}, ValueError, "robot_1 must have shape"),
+        (
+            {"robot_0": [0, 0], "robot_1": [0, 0], "robot_9": [0, 0]},
+            KeyError,
+            "unknown",
+        ),
+        (
+            {"robot_0": [0, 0], "robot_1": [0, 0, 0]},
+            ValueError,
+            "robot_1 must have shape",
+        ),
         ({"robot_0": [0, 0], "robot_1": [np.nan, 0]}, ValueError, "robot_1"),
         ({"robot_0": [np.inf, 0], "robot_1": [0, 0]}, ValueError, "robot_0"),
     ],
 )
 def test_rejected_step_changes_nothing(actions, error, match):
-    env = formation_env.parallel_env(scenario="pair", actuation_noise=0.1, position_noise=0.01)
+    env = formation_env.parallel_env(
+        scenario="pair", actuation_noise=0.1, position_noise=0.01
+    )
     env.reset(seed=0)
     env.step({a: np.array([0.3, -0.2]) for a in env.agents})
     before = _snapshot(env)
@@ -70,7 +85,9 @@ def test_rejected_step_changes_nothing(actions, error, match):
         env.step(actions)
     _same(before, _snapshot(env))
     # ... and the env carries on exactly as one that never saw the bad step.
-    clean = formation_env.parallel_env(scenario="pair", actuation_noise=0.1, position_noise=0.01)
+    clean = formation_env.parallel_env(
+        scenario="pair", actuation_noise=0.1, position_noise=0.01
+    )
     clean.reset(seed=0)
     clean.step({a: np.array([0.3, -0.2]) for a in clean.agents})
     o1 = env.step({a: np.ones(2) for a in env.agents})[0]

@@ -20,8 +20,15 @@ def _rollout(seed, steps=300, **kwargs):
 
 @pytest.mark.parametrize(
     "kwargs",
-    [dict(scenario="triangle"), dict(scenario="crowd10", position_noise=0.01,
-                                     actuation_noise=0.05, command_delay=1)],
+    [
+        dict(scenario="triangle"),
+        dict(
+            scenario="crowd10",
+            position_noise=0.01,
+            actuation_noise=0.05,
+            command_delay=1,
+        ),
+    ],
 )
 def test_same_seed_same_multistep_trajectory(kwargs):
     a = _rollout(3, **kwargs)
@@ -43,5 +50,7 @@ def test_reset_without_seed_continues_the_generator():
 def test_fixed_paper_start_is_the_papers():
     env = formation_env.parallel_env(scenario="paper_exp1")
     env.reset(seed=123)
-    assert np.allclose(env.state().reshape(2, 3), [[0.1625, 0.1252, 0.7797],
-                                                  [-0.1706, -0.1948, -2.4772]])
+    assert np.allclose(
+        env.state().reshape(2, 3),
+        [[0.1625, 0.1252, 0.7797], [-0.1706, -0.1948, -2.4772]],
+    )

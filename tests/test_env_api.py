@@ -18,14 +18,22 @@ CONFIGS = [
     dict(scenario="paper_exp2", max_cycles=40),
     dict(n_agents=5, dynamics="point", max_cycles=40),
     dict(scenario="square", action_type="unicycle", max_cycles=40),
-    dict(scenario="line", position_noise=0.002, heading_noise=0.01, actuation_noise=0.05,
-         command_delay=3, max_cycles=40),
+    dict(
+        scenario="line",
+        position_noise=0.002,
+        heading_noise=0.01,
+        actuation_noise=0.05,
+        command_delay=3,
+        max_cycles=40,
+    ),
     dict(formation=[[0, 0], [0.3, 0], [0, 0.3]], d=0.2, graph="path", max_cycles=40),
     dict(scenario="crowd10", max_cycles=20, integrator="rk4"),
 ]
 
 
-@pytest.mark.parametrize("kwargs", CONFIGS, ids=lambda k: "-".join(f"{v}" for v in k.values()))
+@pytest.mark.parametrize(
+    "kwargs", CONFIGS, ids=lambda k: "-".join(f"{v}" for v in k.values())
+)
 def test_parallel_api(kwargs):
     env = formation_env.parallel_env(**kwargs)
     parallel_api_test(env, num_cycles=200)
@@ -36,12 +44,18 @@ def test_parallel_api(kwargs):
     assert env.state().shape == env.state_space.shape
 
 
-@pytest.mark.parametrize("kwargs", CONFIGS[:4], ids=lambda k: "-".join(f"{v}" for v in k.values()))
+@pytest.mark.parametrize(
+    "kwargs", CONFIGS[:4], ids=lambda k: "-".join(f"{v}" for v in k.values())
+)
 def test_parallel_seed(kwargs):
     parallel_seed_test(lambda: formation_env.parallel_env(**kwargs))
 
 
-@pytest.mark.parametrize("kwargs", CONFIGS[:3] + CONFIGS[5:6], ids=lambda k: "-".join(f"{v}" for v in k.values()))
+@pytest.mark.parametrize(
+    "kwargs",
+    CONFIGS[:3] + CONFIGS[5:6],
+    ids=lambda k: "-".join(f"{v}" for v in k.values()),
+)
 def test_aec_api(kwargs):
     api_test(formation_env.env(**kwargs), num_cycles=60)
 
@@ -76,7 +90,9 @@ def test_gym_make_without_prior_import_in_a_fresh_interpreter():
         "e = gym.make('formation_env:formation_env/Formation-v0', scenario='triangle');"
         "o, _ = e.reset(seed=0); print(o.shape)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    )
     n = 3
     assert out.stdout.strip() == f"({n * formation_env.ObsLayout(n).size},)"
 
@@ -119,7 +135,7 @@ def test_spaces_are_the_same_objects_every_call():
 def test_max_cycles_truncates_everyone_and_empties_agents():
     env = formation_env.parallel_env(scenario="pair", max_cycles=7)
     env.reset(seed=0)
-    for step in range(7):
+    for _ in range(7):
         _, _, term, trunc, infos = env.step({a: np.zeros(2) for a in env.agents})
     assert all(trunc.values()) and not any(term.values())
     assert env.agents == []

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from formation_env import FormationSpec, SCENARIOS
+from formation_env import SCENARIOS, FormationSpec
 from formation_env.formation import SHAPES
 
 
@@ -32,12 +32,27 @@ def test_triangle_is_equilateral_with_side_d():
     "kwargs, match",
     [
         (dict(offsets=[[0, 0]], adjacency=[[False]], d=0.2), "at least 2"),
-        (dict(offsets=[[0, 0], [0.1, 0]], adjacency=[[0, 1], [1, 0]], d=0.2), "closer than"),
+        (
+            dict(offsets=[[0, 0], [0.1, 0]], adjacency=[[0, 1], [1, 0]], d=0.2),
+            "closer than",
+        ),
         (dict(offsets=[[0, 0], [1, 0]], adjacency=[[0, 1], [1, 0]], d=-1), "positive"),
-        (dict(offsets=[[0, 0], [1, 0]], adjacency=[[0, 0], [0, 0]], d=0.2), "connected"),
-        (dict(offsets=[[0, 0], [1, 0]], adjacency=[[0, 1], [0, 0]], d=0.2), "symmetric"),
-        (dict(offsets=[[0, 0, 0], [1, 0, 0]], adjacency=[[0, 1], [1, 0]], d=0.2), r"\(n, 2\)"),
-        (dict(offsets=[[0, np.nan], [1, 0]], adjacency=[[0, 1], [1, 0]], d=0.2), "finite"),
+        (
+            dict(offsets=[[0, 0], [1, 0]], adjacency=[[0, 0], [0, 0]], d=0.2),
+            "connected",
+        ),
+        (
+            dict(offsets=[[0, 0], [1, 0]], adjacency=[[0, 1], [0, 0]], d=0.2),
+            "symmetric",
+        ),
+        (
+            dict(offsets=[[0, 0, 0], [1, 0, 0]], adjacency=[[0, 1], [1, 0]], d=0.2),
+            r"\(n, 2\)",
+        ),
+        (
+            dict(offsets=[[0, np.nan], [1, 0]], adjacency=[[0, 1], [1, 0]], d=0.2),
+            "finite",
+        ),
     ],
 )
 def test_invalid_formations_are_rejected(kwargs, match):

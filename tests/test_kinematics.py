@@ -33,7 +33,9 @@ def test_pure_rotation_when_v_is_zero():
 def test_exact_step_follows_a_circle():
     # v / omega is the radius; a quarter turn from the origin facing +x ends at (R, R).
     radius, omega = 0.3, 0.5
-    out = kin.step_unicycle(np.zeros((1, 3)), np.array([[radius * omega, omega]]), np.pi)
+    out = kin.step_unicycle(
+        np.zeros((1, 3)), np.array([[radius * omega, omega]]), np.pi
+    )
     assert np.allclose(out[0], [radius, radius, np.pi / 2], atol=1e-12)
 
 

@@ -10,7 +10,9 @@ def _place(env, alpha, theta=None):
     alpha = np.asarray(alpha, float)
     theta = np.zeros(len(alpha)) if theta is None else np.asarray(theta, float)
     ell = env.task.ell
-    poses = np.column_stack((alpha[:, 0] - ell * np.cos(theta), alpha[:, 1] - ell * np.sin(theta), theta))
+    poses = np.column_stack(
+        (alpha[:, 0] - ell * np.cos(theta), alpha[:, 1] - ell * np.sin(theta), theta)
+    )
     return env.reset(options={"initial_state": poses})
 
 
@@ -57,7 +59,9 @@ def test_collision_terminates_by_default_and_not_when_disabled():
         _place(env, [[0, 0], [0.18, 0]], theta=[np.pi, 0.0])
         # Drive the robots backwards into each other.
         for _ in range(200):
-            _, _, term, _, infos = env.step({"robot_0": [1.0, 0.0], "robot_1": [-1.0, 0.0]})
+            _, _, term, _, infos = env.step(
+                {"robot_0": [1.0, 0.0], "robot_1": [-1.0, 0.0]}
+            )
             if infos["robot_0"]["collision"]:
                 break
         assert infos["robot_0"]["collision"]
@@ -70,8 +74,9 @@ def test_collision_terminates_by_default_and_not_when_disabled():
 def test_episode_metrics_of_a_straight_drive():
     # Two point robots, one drives 0.1 m/s for 100 steps: effort, path and chattering
     # have closed forms.
-    env = formation_env.parallel_env(scenario="pair", dynamics="point", max_cycles=100,
-                                     reward_formation=0.0)
+    env = formation_env.parallel_env(
+        scenario="pair", dynamics="point", max_cycles=100, reward_formation=0.0
+    )
     env.reset(options={"initial_state": [[0.0, 0.0], [1.0, 0.0]]})
     for _ in range(100):
         *_, infos = env.step({"robot_0": [1.0, 0.0], "robot_1": [0.0, 0.0]})
@@ -94,8 +99,11 @@ def test_trapped_and_time_to_formation():
     # 0.0145 m too far; robot 1 closes 0.001 m per step and is within 0.01 m (0.05 d)
     # from step 5 on.
     for _ in range(50):
-        *_, infos = env.step({"robot_0": [0.0, 0.0], "robot_1": [-1.0, 0.0]} if
-                             env.core.t[0] < 5 else {"robot_0": [0.0, 0.0], "robot_1": [0.0, 0.0]})
+        *_, infos = env.step(
+            {"robot_0": [0.0, 0.0], "robot_1": [-1.0, 0.0]}
+            if env.core.t[0] < 5
+            else {"robot_0": [0.0, 0.0], "robot_1": [0.0, 0.0]}
+        )
     ep = infos["robot_0"]["episode"]
     assert ep["success"] and ep["time_to_formation_s"] == pytest.approx(0.05)
     assert ep["trapped"] is False
@@ -118,8 +126,9 @@ def test_infos_match_a_direct_computation():
 
 
 def test_rewards_penalise_entering_d_and_reward_progress():
-    env = formation_env.parallel_env(scenario="pair", dynamics="point", reward_control=0.0,
-                                     reward_formation=0.0)
+    env = formation_env.parallel_env(
+        scenario="pair", dynamics="point", reward_control=0.0, reward_formation=0.0
+    )
     env.reset(options={"initial_state": [[0.0, 0.0], [0.5, 0.0]]})
     _, rew, *_ = env.step({"robot_0": [0.0, 0.0], "robot_1": [-1.0, 0.0]})
     assert rew["robot_1"] > 0  # closer to its slot

@@ -9,7 +9,12 @@ KWARGS = [
     dict(scenario="pair", position_noise=0.01, actuation_noise=0.1, command_delay=2),
     dict(n_agents=5, dynamics="point"),
     dict(scenario="square", action_type="unicycle", max_cycles=100),
-    dict(scenario="swap", integrator="euler", max_cycles=120, terminate_on_collision=False),
+    dict(
+        scenario="swap",
+        integrator="euler",
+        max_cycles=120,
+        terminate_on_collision=False,
+    ),
 ]
 
 
@@ -24,8 +29,14 @@ def _parallel_rollout(kwargs, seed, actions):
             {agent: a[i] for i, agent in enumerate(env.possible_agents)}
         )
         done = any(term.values()) or any(trunc.values())
-        out.append((np.stack(list(obs.values())), np.array(list(rew.values())), done,
-                    env.state()))
+        out.append(
+            (
+                np.stack(list(obs.values())),
+                np.array(list(rew.values())),
+                done,
+                env.state(),
+            )
+        )
     return out
 
 
@@ -40,7 +51,9 @@ def test_batch_env_b_equals_parallel_env_seeded_s_plus_b(kwargs):
     for a in actions:
         obs, rew, term, trunc, infos = venv.step(a)
         final = infos.get("final_obs", obs)
-        batch.append((obs.copy(), final.copy(), rew.copy(), (term | trunc)[:, 0].copy()))
+        batch.append(
+            (obs.copy(), final.copy(), rew.copy(), (term | trunc)[:, 0].copy())
+        )
     for b in range(num_envs):
         single = _parallel_rollout(kwargs, seed + b, actions[:, b])
         for k, (obs, rew, done, _) in enumerate(single):
@@ -101,7 +114,13 @@ def test_shapes_and_info_arrays():
     assert venv.single_observation_space.shape == (venv.obs_dim,)
     obs, rew, term, trunc, infos = venv.step(venv.action_space.sample())
     assert rew.shape == term.shape == trunc.shape == (4, 6)
-    for key in ("formation_error", "min_distance", "min_distance_ratio", "collision", "violation"):
+    for key in (
+        "formation_error",
+        "min_distance",
+        "min_distance_ratio",
+        "collision",
+        "violation",
+    ):
         assert infos[key].shape == (4,)
     assert infos["agent_error"].shape == (4, 6)
 

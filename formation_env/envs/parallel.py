@@ -87,10 +87,16 @@ See :class:`formation_env.config.EnvConfig` (all JSON values, all with units).
 """
 
 
-class FormationParallelEnv(ParallelEnv):
-    __doc__ = "Formation control of unicycle robots, PettingZoo parallel API.\n" + _ENV_DOC
+class FormationParallelEnv(ParallelEnv):  # noqa: D101 (docstring set below)
+    __doc__ = (
+        "Formation control of unicycle robots, PettingZoo parallel API.\n" + _ENV_DOC
+    )
 
-    metadata = {"name": "formation_v0", "render_modes": ["human", "rgb_array"], "render_fps": 100}
+    metadata = {
+        "name": "formation_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 100,
+    }
 
     def __init__(self, **kwargs: Any) -> None:
         self.config = make_config(**kwargs)
@@ -102,7 +108,8 @@ class FormationParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         n, obs_dim = self.task.n_agents, self.task.obs_dim
         self._observation_spaces = {
-            a: spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32) for a in self.possible_agents
+            a: spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+            for a in self.possible_agents
         }
         self._action_spaces = {
             a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents
@@ -191,7 +198,7 @@ class FormationParallelEnv(ParallelEnv):
         obs, rewards, term, trunc, infos = self._core.step(np.stack(rows)[None])
         agents = self.possible_agents
         obs_d = self._split(obs[0])
-        rew_d = dict(zip(agents, rewards[0].tolist()))
+        rew_d = dict(zip(agents, rewards[0].tolist(), strict=True))
         done_term = bool(term[0, 0])
         done_trunc = bool(trunc[0, 0])
         term_d = dict.fromkeys(agents, done_term)
@@ -205,7 +212,7 @@ class FormationParallelEnv(ParallelEnv):
         return obs_d, rew_d, term_d, trunc_d, info_d
 
     def _split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
-        return dict(zip(self.possible_agents, obs))
+        return dict(zip(self.possible_agents, obs, strict=True))
 
     def _agent_infos(self, infos: dict[str, Any]) -> dict[str, dict]:
         team = {
@@ -227,8 +234,12 @@ class FormationParallelEnv(ParallelEnv):
         collided = infos["agent_collision"][0].tolist()
         out = {}
         for i, agent in enumerate(self.possible_agents):
-            info = dict(team, agent_error=errors[i], agent_min_distance=nearest[i],
-                        agent_collision=collided[i])
+            info = dict(
+                team,
+                agent_error=errors[i],
+                agent_min_distance=nearest[i],
+                agent_collision=collided[i],
+            )
             if episode is not None:
                 info["episode"] = dict(episode)
             out[agent] = info
@@ -250,7 +261,9 @@ class FormationParallelEnv(ParallelEnv):
             from formation_env.rendering import Renderer
 
             self._renderer = Renderer(self.task, self.render_mode)
-        return self._renderer.draw(self._core.poses[0], float(self._core.t[0] * self.task.dt))
+        return self._renderer.draw(
+            self._core.poses[0], float(self._core.t[0] * self.task.dt)
+        )
 
     def close(self) -> None:
         """Release the renderer (safe to call twice)."""

@@ -21,7 +21,7 @@ from formation_env.task import TaskInfo
 __all__ = ["FormationEnv"]
 
 
-class FormationEnv(gym.Env[np.ndarray, np.ndarray]):
+class FormationEnv(gym.Env[np.ndarray, np.ndarray]):  # noqa: D101 (docstring set below)
     __doc__ = (
         "Formation control of unicycle robots, centralised Gymnasium API.\n\n"
         "Observation ``Box((n * obs_dim,), float32)``: the robots' observations "
@@ -82,13 +82,26 @@ class FormationEnv(gym.Env[np.ndarray, np.ndarray]):
         self._ended = terminated or truncated
         if self.render_mode == "human":
             self.render()
-        return obs[0].ravel(), float(rewards[0].mean()), terminated, truncated, self._info(infos)
+        return (
+            obs[0].ravel(),
+            float(rewards[0].mean()),
+            terminated,
+            truncated,
+            self._info(infos),
+        )
 
     def _info(self, infos: dict[str, Any]) -> dict[str, Any]:
         out: dict[str, Any] = {
             key: infos[key][0].item()
-            for key in ("formation_error", "min_distance", "min_distance_ratio",
-                        "collision", "violation", "formation_reached", "time_s")
+            for key in (
+                "formation_error",
+                "min_distance",
+                "min_distance_ratio",
+                "collision",
+                "violation",
+                "formation_reached",
+                "time_s",
+            )
         }
         if "episode" in infos:
             episode = {k: v[0].item() for k, v in infos["episode"].items()}
@@ -114,7 +127,9 @@ class FormationEnv(gym.Env[np.ndarray, np.ndarray]):
             from formation_env.rendering import Renderer
 
             self._renderer = Renderer(self.task, self.render_mode)
-        return self._renderer.draw(self._core.poses[0], float(self._core.t[0] * self.task.dt))
+        return self._renderer.draw(
+            self._core.poses[0], float(self._core.t[0] * self.task.dt)
+        )
 
     def close(self) -> None:
         """Release the renderer (safe to call twice)."""

@@ -43,7 +43,9 @@ class FormationVectorEnv(FormationCore):
         """Nothing to release; present for API symmetry."""
 
 
-def vector_env(num_envs: int, autoreset: bool = True, **kwargs: Any) -> FormationVectorEnv:
+def vector_env(
+    num_envs: int, autoreset: bool = True, **kwargs: Any
+) -> FormationVectorEnv:
     """Create ``num_envs`` environments stepped together (the fast path).
 
     Args:
