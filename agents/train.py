@@ -535,9 +535,10 @@ def export_model(source: Path, target: Path) -> Path:
     Returns:
         ``target``.
     """
-    with zipfile.ZipFile(source) as zin, zipfile.ZipFile(
-        target, "w", compression=zipfile.ZIP_DEFLATED
-    ) as zout:
+    with (
+        zipfile.ZipFile(source) as zin,
+        zipfile.ZipFile(target, "w", compression=zipfile.ZIP_DEFLATED) as zout,
+    ):
         for item in zin.infolist():
             payload = zin.read(item.filename)
             if item.filename == "data":
