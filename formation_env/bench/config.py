@@ -16,7 +16,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from formation_env.scenarios import CANONICAL, SCENARIOS, get_scenario
+from formation_env.scenarios import CANONICAL, get_scenario
 
 __all__ = [
     "BenchConfig",
@@ -142,7 +142,7 @@ def fixed_start(scenario: str, env_kwargs: Mapping[str, Any]) -> bool:
     """
     spec = get_scenario(scenario)
     noisy = any(float(env_kwargs.get(key, 0.0) or 0.0) > 0 for key in _NOISE_KWARGS)
-    return spec.start == "fixed" and not noisy and "initial_state" not in env_kwargs
+    return spec.start == "fixed" and not noisy
 
 
 @dataclass(frozen=True)
@@ -237,8 +237,3 @@ class BenchConfig:
     def resume_key(self) -> dict[str, Any]:
         """What must match for ``--resume`` to reuse recorded episodes."""
         return {"seed": self.seed, "batch_size": self.batch_size, "env": self.env}
-
-
-def known_scenarios() -> list[str]:
-    """Names accepted by ``--scenarios``."""
-    return list(SCENARIOS)
