@@ -32,6 +32,7 @@ from formation_env.policy import BatchController
 __all__ = [
     "LearnedController",
     "ModelLoadError",
+    "NoPretrainedModel",
     "load_model",
     "metadata_path",
     "FORMAT",
@@ -49,6 +50,14 @@ _FIX = (
 
 class ModelLoadError(ValueError):
     """A model file is missing, corrupt, or does not fit the task."""
+
+
+class NoPretrainedModel(ModelLoadError, LookupError):
+    """No model ships for this scenario.
+
+    A ``LookupError`` too, so the benchmark lists the controller as not available for
+    the scenario instead of failed.
+    """
 
 
 def metadata_path(model_path: str | os.PathLike) -> Path:

@@ -15,7 +15,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from agents.controller import LearnedController, ModelLoadError
+from agents.controller import LearnedController, ModelLoadError, NoPretrainedModel
 from formation_env.policy import get_task
 
 __all__ = ["PRETRAINED_DIR", "pretrained", "pretrained_path", "ppo", "residual_ppo"]
@@ -40,14 +40,14 @@ def pretrained_path(scenario: str | None, algo: str) -> Path:
     """Path of the shipped model for a scenario.
 
     Raises:
-        ModelLoadError: none is shipped for it (the message lists the shipped ones and
-            how to train or pass one).
+        NoPretrainedModel: none is shipped for it (the message lists the shipped ones
+            and how to train or pass one).
     """
     shipped = pretrained()
     key = (scenario, algo)
     if key not in shipped:
         have = sorted(f"{s}" for s, a in shipped if a == algo)
-        raise ModelLoadError(
+        raise NoPretrainedModel(
             f"no pretrained {algo} model for scenario {scenario!r} (shipped: {have}); "
             f"train one with `formation-train --scenario {scenario or '<name>'} "
             f"--algo {algo}` "
