@@ -50,6 +50,13 @@ STEP_INFO_KEYS = (
     "formation_reached",
     "time_s",
 )
+_STORED_KEYS = STEP_INFO_KEYS[:-1] + (
+    "agent_error",
+    "agent_min_distance",
+    "agent_collision",
+)
+"""Per-step metrics kept between steps (the infos, plus the final error of an episode)."""
+
 EPISODE_KEYS = (
     "success",
     "collision",
@@ -65,6 +72,41 @@ EPISODE_KEYS = (
     "duration_s",
     "return",
 )
+
+
+_FOLD_MAX = 12
+"""Longest axis that :func:`_fold` reduces with elementwise operations."""
+
+
+def _fold(
+    ufunc: np.ufunc, x: np.ndarray, axis: int, exact_sum: bool = True
+) -> np.ndarray:
+    """``ufunc.reduce(x, axis)`` for a short axis, as elementwise operations.
+
+    numpy reduces a short axis (the robots, or the ``n - 1`` others) at a cost per
+    output element far above an elementwise pass (0.7 ms against 0.01 ms for a
+    ``(8192, 3, 2)`` minimum), so short axes are folded with ``ufunc`` directly.
+    Minimum, maximum and logical or are exact in any order; a sum is folded only
+    where numpy itself adds sequentially (fewer than 8 terms), so the result is the
+    same to the bit, unless ``exact_sum`` is false (matching einsum's order).
+    """
+    k = x.shape[axis]
+    if ufunc is np.add:
+        limit = 7 if exact_sum else x.shape[axis]  # einsum adds sequentially
+    else:
+        limit = _FOLD_MAX
+    if k > limit or k < 2:
+        return ufunc.reduce(x, axis=axis)
+    head = (slice(None),) * axis
+    acc = ufunc(x[head + (0,)], x[head + (1,)])
+    for j in range(2, k):
+        ufunc(acc, x[head + (j,)], out=acc)
+    return acc
+
+
+_CHUNK_PAIRS = 131072
+"""Robot pairs per chunk of environments in a large step: about 2 MB of float64
+pairwise arrays, small enough to stay in the CPU caches."""
 
 
 class FormationCore:
@@ -126,6 +168,7 @@ class FormationCore:
             slots[i, len(found) :] = found[0]
             weights[i, : len(found)] = 1.0
         self._nbr_slots, self._nbr_weights = slots, weights
+        self._slot_rows = rows
         self._nbr_desired = self._desired[rows, slots]  # (n, width, 2)
         self._collide_below = 2.0 * task.body_radius
         slices = self.layout.slices
@@ -142,7 +185,32 @@ class FormationCore:
             self._obs_template[:, slices["relative_headings"]] = np.tile(
                 (1.0, 0.0), n - 1
             )
+        # Observation fields that never change; fresh observations copy only these.
+        self._const_slices = [
+            slice(
+                slices["desired_relative_positions"].start,
+                slices["neighbour_mask"].stop,
+            ),
+            slices["min_distance"],
+        ]
+        if self._point:
+            self._const_slices += [slices["heading"], slices["relative_headings"]]
         self._noisy_obs = cfg.position_noise > 0 or cfg.heading_noise > 0
+        # Front-point actions in [-1, 1] ask for at most sqrt(2) u_max, so wheel speeds
+        # of at most sqrt(2) u_max sqrt(1 + (L / 2 ell)^2) / r; a limit above that
+        # never binds and the saturation (an identity then) is skipped.
+        peak = (
+            np.sqrt(2.0)
+            * task.u_max
+            * np.hypot(1.0, 0.5 * task.axle_length / task.ell)
+            / task.wheel_radius
+            if task.ell > 0
+            else np.inf
+        )
+        self._limit_wheels = not (
+            task.action_type == "front_point"
+            and task.wheel_speed_max >= peak * (1 + 1e-9)
+        )
         self._unicycle_scale = np.array([task.v_max, task.omega_max])
         self.max_cycles = task.max_cycles
         self._w = (
@@ -152,6 +220,7 @@ class FormationCore:
             cfg.reward_control,
             cfg.reward_formation,
         )
+        self._chunk = max(1, _CHUNK_PAIRS // (n * (n - 1)))
         self._allocate()
         self._rngs: list[np.random.Generator] | None = None
         self._seeds: list[int | None] = [None] * self.num_envs
@@ -171,6 +240,10 @@ class FormationCore:
         # overwrite only the changing ones.
         self._obs = np.repeat(self._obs_template[None], B, axis=0)
         self._metrics: dict[str, np.ndarray] = {}
+        self._metrics_shared = False
+        # cos and sin of the current headings, reused by the next step's A^-1.
+        self._cos = np.ones((B, n))
+        self._sin = np.zeros((B, n))
         self._ep_min_ratio = np.full(B, np.inf)
         self._ep_collision = np.zeros(B, dtype=bool)
         self._ep_violation = np.zeros(B, dtype=bool)
@@ -231,7 +304,7 @@ class FormationCore:
         all_envs = np.arange(self.num_envs)
         self._reset_envs(all_envs, initial, spawn_radius)
         self._needs_reset = False
-        return self._obs.copy(), self._step_infos()
+        return self._obs, self._step_infos()  # fresh arrays: no copies
 
     def _parse_seed(self, seed: Any) -> list[int]:
         if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
@@ -338,6 +411,9 @@ class FormationCore:
         self._ep_violation[sub] = metrics["violation"]
         self._ep_collision[sub] = metrics["collision"]
         self._ep_last_bad[sub] = np.where(metrics["formation_error"] > self._tol, 0, -1)
+        if not self._point:
+            self._cos[sub] = metrics["_cos"]
+            self._sin[sub] = metrics["_sin"]
         self._observe(sub, metrics)
 
     # ------------------------------------------------------------------ step
@@ -357,13 +433,16 @@ class FormationCore:
                     f"actions must have shape {expected} (num_envs, n_agents, 2), got "
                     f"{arr.shape}"
                 )
-        finite = np.isfinite(arr)
-        if not finite.all():
-            b, i = np.argwhere(~finite.all(axis=-1))[0]
-            raise ValueError(
-                f"action of robot_{i} (environment {b}) is not finite: {arr[b, i].tolist()}; "
-                f"actions must be finite numbers in [-1, 1]"
-            )
+        # One reduction for the common case: the sum is finite when every entry is
+        # (a huge finite sum that overflows only sends us to the exact check).
+        if not np.isfinite(np.add.reduce(arr, axis=None)):
+            finite = np.isfinite(arr)
+            if not finite.all():
+                b, i = np.argwhere(~finite.all(axis=-1))[0]
+                raise ValueError(
+                    f"action of robot_{i} (environment {b}) is not finite: "
+                    f"{arr[b, i].tolist()}; actions must be finite numbers in [-1, 1]"
+                )
         return arr
 
     def step(
@@ -395,27 +474,38 @@ class FormationCore:
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         arr = self.validate_actions(actions)
-        active = ~self.done
-        if not active.any():
-            raise RuntimeError(
-                "every environment has finished its episode; call reset() to start new ones"
-            )
-        full = bool(active.all())
-        sub = slice(None) if full else np.flatnonzero(active)
+        done = self.done
+        full = not done.any()
+        if full:
+            sub = slice(None)
+        else:
+            if done.all():
+                raise RuntimeError(
+                    "every environment has finished its episode; call reset() to start "
+                    "new ones"
+                )
+            sub = np.flatnonzero(~done)
         B = self.num_envs
         a = np.minimum(np.maximum(arr if full else arr[sub], -1.0), 1.0)
-        poses = self.poses[sub]
-        theta = poses[..., 2]
+        poses = self.poses if full else self.poses[sub]
         task, cfg = self.task, self.config
         if task.action_type == "front_point":
             u = a * task.u_max
-            commands = (
-                u
-                if self._point
-                else kinematics.front_point_velocity_to_unicycle(u, theta, self._ell)
-            )
+            if self._point:
+                commands = u
+            else:
+                # A^-1(theta) u (eq. 22), with cos and sin of the current headings
+                # kept from the last evaluation instead of computed again.
+                commands = kinematics.front_point_velocity_to_unicycle(
+                    u,
+                    None,
+                    self._ell,
+                    cos=self._cos if full else self._cos[sub],
+                    sin=self._sin if full else self._sin[sub],
+                )
         else:
             commands = a * self._unicycle_scale
+            theta = poses[..., 2]
             u = kinematics.unicycle_to_front_point_velocity(commands, theta, self._ell)
         if cfg.command_delay:
             queue = self._delay[sub]
@@ -430,9 +520,10 @@ class FormationCore:
             new_poses = poses.copy()
             new_poses[..., :2] += task.dt * commands
         else:
-            commands = kinematics.limit_wheel_speeds(
-                commands, task.wheel_radius, task.axle_length, task.wheel_speed_max
-            )
+            if self._limit_wheels:
+                commands = kinematics.limit_wheel_speeds(
+                    commands, task.wheel_radius, task.axle_length, task.wheel_speed_max
+                )
             if cfg.actuation_noise:
                 wheels = kinematics.wheel_speeds(
                     commands, task.wheel_radius, task.axle_length
@@ -445,19 +536,26 @@ class FormationCore:
             new_poses = kinematics.step_unicycle(
                 poses, commands, task.dt, cfg.integrator
             )
-        alpha, m = self._evaluate(new_poses)
-        t = self.t[sub] + 1
+        observed = full and self._chunk < B
+        if observed:
+            alpha, m = self._evaluate_observe_chunked(new_poses)
+        else:
+            alpha, m = self._evaluate(new_poses)
+        t = self.t + 1 if full else self.t[sub] + 1
         inv_n = 1.0 / self.n_agents
 
         # Rewards: per robot, from the one evaluation above.
         w_progress, w_distance, w_collision, w_control, w_formation = self._w
-        rewards = w_progress * (self._agent_error[sub] - m["agent_error"])
+        agent_error = m["agent_error"]
+        previous_error = self._agent_error if full else self._agent_error[sub]
+        rewards = w_progress * (previous_error - agent_error)
         if w_distance:
             rewards -= w_distance * m["agent_depth"]
         if w_collision:
             rewards -= w_collision * m["agent_collision"]
         if w_control:
-            rewards -= w_control * np.einsum("bij,bij->bi", a, a)
+            ax, ay = a[..., 0], a[..., 1]
+            rewards -= w_control * (ax * ax + ay * ay)
         if w_formation:
             rewards += w_formation * m["formation_reached"][:, None]
 
@@ -470,34 +568,64 @@ class FormationCore:
         truncated = (t >= self.max_cycles) & ~terminated
 
         # Episode accumulators (DESIGN section 5).
-        step = alpha - self._alpha[sub]
-        mean_step = np.sqrt(np.einsum("bij,bij->bi", step, step)).sum(axis=1) * inv_n
-        du = u - self._u_prev[sub]
-        tv = np.sqrt(np.einsum("bij,bij->bi", du, du)).sum(axis=1) * inv_n
+        step = alpha - (self._alpha if full else self._alpha[sub])
+        sx, sy = step[..., 0], step[..., 1]
+        mean_step = _fold(np.add, np.sqrt(sx * sx + sy * sy), 1) * inv_n
+        du = u - (self._u_prev if full else self._u_prev[sub])
+        dx, dy = du[..., 0], du[..., 1]
+        tv = _fold(np.add, np.sqrt(dx * dx + dy * dy), 1) * inv_n
         tv[t == 1] = 0.0  # no previous command on the first step
-        self._ep_tv[sub] += tv
-        self._ep_effort[sub] += np.einsum("bij,bij->b", u, u) * (task.dt * inv_n)
-        self._ep_path[sub] += mean_step
-        self._ep_return[sub] += rewards.sum(axis=1) * inv_n
-        self._ep_min_ratio[sub] = np.minimum(
-            self._ep_min_ratio[sub], m["min_distance_ratio"]
-        )
-        self._ep_collision[sub] |= m["collision"]
-        self._ep_violation[sub] |= m["violation"]
-        last_bad = self._ep_last_bad[sub]
-        self._ep_last_bad[sub] = np.where(m["formation_error"] > self._tol, t, last_bad)
+        effort = np.einsum("bij,bij->b", u, u) * (task.dt * inv_n)
+        ep_return = _fold(np.add, rewards, 1) * inv_n
+        min_ratio = m["min_distance_ratio"]
+        formation_error = m["formation_error"]
         # Only the last 10 % of front-point speeds matter (trapped): a ring buffer.
-        self._speeds[self._rows[sub], (t - 1) % self._window] = mean_step * (
-            1.0 / task.dt
-        )
-
-        self.poses[sub] = new_poses
-        self._alpha[sub] = alpha
-        self._agent_error[sub] = m["agent_error"]
-        self._u_prev[sub] = u
-        self.t[sub] = t
+        if full:
+            self._ep_tv += tv
+            self._ep_effort += effort
+            self._ep_path += mean_step
+            self._ep_return += ep_return
+            np.minimum(self._ep_min_ratio, min_ratio, out=self._ep_min_ratio)
+            self._ep_collision |= m["collision"]
+            self._ep_violation |= m["violation"]
+            np.copyto(self._ep_last_bad, t, where=formation_error > self._tol)
+            self._speeds[self._rows, (t - 1) % self._window] = mean_step * (
+                1.0 / task.dt
+            )
+            self.poses[...] = new_poses  # public: updated in place
+            self.t[...] = t
+            # Private state takes this step's fresh arrays (no copies); agent_error
+            # is copied because the infos hand the same array out.
+            self._alpha = alpha
+            self._agent_error = agent_error.copy()
+            self._u_prev = u
+            if not self._point:
+                self._cos, self._sin = m["_cos"], m["_sin"]
+        else:
+            self._ep_tv[sub] += tv
+            self._ep_effort[sub] += effort
+            self._ep_path[sub] += mean_step
+            self._ep_return[sub] += ep_return
+            self._ep_min_ratio[sub] = np.minimum(self._ep_min_ratio[sub], min_ratio)
+            self._ep_collision[sub] |= m["collision"]
+            self._ep_violation[sub] |= m["violation"]
+            last_bad = self._ep_last_bad[sub]
+            self._ep_last_bad[sub] = np.where(formation_error > self._tol, t, last_bad)
+            ring = (t - 1) % self._window
+            self._speeds[self._rows[sub], ring] = mean_step * (1.0 / task.dt)
+            self.poses[sub] = new_poses
+            self._alpha[sub] = alpha
+            self._agent_error[sub] = agent_error
+            self._u_prev[sub] = u
+            self.t[sub] = t
+            if not self._point:
+                self._cos[sub] = m["_cos"]
+                self._sin[sub] = m["_sin"]
+            # Copy on write: the last observation was handed out.
+            self._obs = self._obs.copy()
         self._store_metrics(sub, m)
-        self._observe(sub, m)
+        if not observed:
+            self._observe(sub, m)
 
         if full:
             full_rewards, term, trunc = rewards, terminated, truncated
@@ -510,7 +638,7 @@ class FormationCore:
             trunc[sub] = truncated
         finished = term | trunc
         infos = self._step_infos()
-        obs = self._obs.copy()
+        obs = self._obs  # fresh (or copied) this step: handed out without a copy
         if finished.any():
             envs = np.flatnonzero(finished)
             infos["episode"] = self._episode_metrics(envs)
@@ -525,13 +653,12 @@ class FormationCore:
                 self._reset_envs(envs)
                 obs[envs] = self._obs[envs]
         n = self.n_agents
-        return (
-            obs,
-            full_rewards,
-            np.repeat(term[:, None], n, axis=1),
-            np.repeat(trunc[:, None], n, axis=1),
-            infos,
-        )
+        shape = (B, n)
+        term_n = np.empty(shape, dtype=bool)
+        term_n[...] = term[:, None]
+        trunc_n = np.empty(shape, dtype=bool)
+        trunc_n[...] = trunc[:, None]
+        return obs, full_rewards, term_n, trunc_n, infos
 
     def _normal(self, sub: Any, shape: tuple[int, ...]) -> np.ndarray:
         rows = np.arange(self.num_envs)[sub]
@@ -543,40 +670,155 @@ class FormationCore:
         """``(alpha_j - alpha_i) - c_ij`` over each robot's neighbour slots ``(b, n, width, 2)``."""
         if self._complete:
             return rel - self._desired
-        return (
-            rel[:, np.arange(self.n_agents)[:, None], self._nbr_slots]
-            - self._nbr_desired
+        return rel[:, self._slot_rows, self._nbr_slots] - self._nbr_desired
+
+    def _cyclic(self, x: np.ndarray) -> np.ndarray:
+        """``x[:, others]`` as a strided view: ``(b, n, *rest) -> (b, n, n-1, *rest)``.
+
+        ``others[i, k] = (i + k + 1) % n`` is a cyclic shift, so on ``x`` doubled along
+        the robot axis the others of robot ``i`` are the ``n - 1`` robots right after
+        it: one ``(b, 2n, ...)`` copy instead of an ``(b, n, n-1, ...)`` gather (a
+        numpy fancy index costs several times an elementwise pass at large batches).
+        """
+        b, n = x.shape[0], x.shape[1]
+        if b * n * n < 4096:
+            return x[:, self._others]  # small arrays: the gather is one cheap call
+        doubled = np.concatenate((x, x), axis=1)
+        s = doubled.strides
+        return np.ndarray(
+            (b, n, n - 1) + x.shape[2:],
+            x.dtype,
+            doubled,
+            s[1],
+            (s[0], s[1], s[1]) + s[2:],
         )
+
+    def _fresh_obs(self, b: int) -> np.ndarray:
+        """A new ``(b, n, obs_dim)`` observation array holding only the constant fields."""
+        obs = np.empty((b, self.n_agents, self.obs_dim), dtype=np.float32)
+        for const in self._const_slices:
+            obs[..., const] = self._obs_template[:, const]
+        return obs
+
+    def _write_obs(
+        self, obs: np.ndarray, poses: np.ndarray, m: dict, envs: Any
+    ) -> None:
+        """Fill the changing fields of ``obs`` (rows of environments ``envs``)."""
+        rel, err_vec = m["_rel"], m["_err_vec"]
+        cos, sin = m["_cos"], m["_sin"]
+        if self._noisy_obs:
+            theta = poses[..., 2]
+            cfg = self.config
+            noise = self._normal(envs, (self.n_agents, 3))
+            measured = poses[..., :2] + cfg.position_noise * noise[..., :2]
+            if not self._point:
+                theta = theta + cfg.heading_noise * noise[..., 2]
+                cos, sin = np.cos(theta), np.sin(theta)
+                measured = measured + self._ell * np.stack((cos, sin), -1)
+            rel = self._cyclic(measured) - measured[:, :, None]
+            err_vec = self._edge_errors(rel)
+        b, n = rel.shape[0], self.n_agents
+        sl = self._sl
+        if self._complete:
+            # All weights are one: phi_i = sum_j e_ij, summed in the order einsum uses.
+            obs[..., sl["formation_error"]] = _fold(np.add, err_vec, 2, exact_sum=False)
+        else:
+            obs[..., sl["formation_error"]] = _fold(
+                np.add, err_vec * self._nbr_weights[:, :, None], 2, exact_sum=False
+            )
+        obs[..., sl["relative_positions"]] = rel.reshape(b, n, -1)
+        if not self._point:
+            heading = obs[..., sl["heading"]]
+            heading[..., 0] = cos
+            heading[..., 1] = sin
+            # cos and sin of theta_j - theta_i by the addition formulas: no trig on the
+            # n^2 pairs.
+            cos_j, sin_j = self._cyclic(cos), self._cyclic(sin)
+            cos_i, sin_i = cos[:, :, None], sin[:, :, None]
+            relative = obs[..., sl["relative_headings"]].reshape(b, n, n - 1, 2)
+            first = cos_j * cos_i
+            second = sin_j * sin_i
+            np.add(first, second, out=relative[..., 0], casting="same_kind")
+            np.multiply(sin_j, cos_i, out=first)
+            np.multiply(cos_j, sin_i, out=second)
+            np.subtract(first, second, out=relative[..., 1], casting="same_kind")
+
+    def _evaluate_observe_chunked(self, poses: np.ndarray) -> tuple[np.ndarray, dict]:
+        """:meth:`_evaluate` and the observations of every environment, in chunks.
+
+        The pairwise arrays of a large batch (``(B, n, n-1, 2)`` float64, 114 MB at
+        ``B = 8192, n = 30``) do not fit in the CPU caches, so every pass over them
+        runs at memory speed; chunks of environments keep them in cache. Builds a
+        fresh ``self._obs``; returns ``alpha`` and the per-robot and per-env metrics.
+        """
+        B = poses.shape[0]
+        obs = self._fresh_obs(B)
+        alphas, parts = [], []
+        for lo in range(0, B, self._chunk):
+            rows = slice(lo, min(B, lo + self._chunk))
+            alpha, m = self._evaluate(poses[rows])
+            self._write_obs(obs[rows], poses[rows], m, self._rows[rows])
+            alphas.append(alpha)
+            parts.append(m)
+        self._obs = obs
+        keys = [k for k in parts[0] if not k.startswith("_")] + (
+            [] if self._point else ["_cos", "_sin"]
+        )
+        m = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+        return np.concatenate(alphas), m
 
     def _evaluate(self, poses: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Metrics of DESIGN section 5 for poses ``(b, n, 3)``; also returns ``alpha``."""
-        alpha = (
-            poses[..., :2] if self._point else kinematics.front_point(poses, self._ell)
-        )
-        rel = alpha[:, self._others] - alpha[:, :, None]  # (b, n, n-1, 2)
-        dist2 = np.einsum("bijk,bijk->bij", rel, rel)
-        err_vec = self._edge_errors(rel)
-        agent_error = np.sqrt(np.einsum("bijk,bijk->bij", err_vec, err_vec).max(axis=2))
-        agent_min = np.sqrt(dist2.min(axis=2))
-        min_distance = agent_min.min(axis=1)
-        d = self._d
-        if (min_distance < d).any():
-            depth = np.maximum(0.0, 1.0 - np.sqrt(dist2) * (1.0 / d)).sum(axis=2)
+        b, n = poses.shape[0], self.n_agents
+        if self._point:
+            alpha = poses[..., :2]
+            cos = sin = None
         else:
-            depth = np.zeros_like(agent_min)
-        agent_collision = np.zeros(agent_min.shape, dtype=bool)
+            # cos and sin of the headings serve the front points, the observation
+            # and the next step's A^-1.
+            theta = poses[..., 2]
+            cos, sin = np.cos(theta), np.sin(theta)
+            alpha = kinematics.front_point(poses, self._ell, cos=cos, sin=sin)
+        rel = self._cyclic(alpha)
+        rel = rel - alpha[:, :, None]  # (b, n, n-1, 2), contiguous
+        rx, ry = rel[..., 0], rel[..., 1]
+        dist2 = rx * rx
+        dist2 += ry * ry
+        err_vec = self._edge_errors(rel)
+        ex, ey = err_vec[..., 0], err_vec[..., 1]
+        err2 = ex * ex
+        err2 += ey * ey
+        agent_error = np.sqrt(_fold(np.maximum, err2, 2))
+        agent_min = np.sqrt(_fold(np.minimum, dist2, 2))
+        min_distance = _fold(np.minimum, agent_min, 1)
+        d = self._d
+        closest = float(min_distance.min())
+        depth = np.zeros((b, n))
+        if closest < d:
+            # Only environments with a robot inside another's circle d have depth.
+            rows = np.flatnonzero(min_distance < d) if b > 1 else slice(None)
+            depth[rows] = _fold(
+                np.add, np.maximum(0.0, 1.0 - np.sqrt(dist2[rows]) * (1.0 / d)), 2
+            )
+        agent_collision = np.zeros((b, n), dtype=bool)
         # Bodies can only touch when front points are within 2 (r_body + ell).
-        if (min_distance < self._collide_below + 2.0 * self._ell).any():
-            centres = poses[..., :2]
-            crel = centres[:, self._others] - centres[:, :, None]
-            cdist2 = np.einsum("bijk,bijk->bij", crel, crel)
-            agent_collision = (cdist2 < self._collide_below**2).any(axis=2)
-        formation_error = agent_error.max(axis=1)
+        reach = self._collide_below + 2.0 * self._ell
+        if closest < reach:
+            rows = np.flatnonzero(min_distance < reach) if b > 1 else slice(None)
+            centres = np.ascontiguousarray(poses[rows, :, :2])
+            crel = self._cyclic(centres) - centres[:, :, None]
+            cx, cy = crel[..., 0], crel[..., 1]
+            cdist2 = cx * cx
+            cdist2 += cy * cy
+            agent_collision[rows] = _fold(
+                np.logical_or, cdist2 < self._collide_below**2, 2
+            )
+        formation_error = _fold(np.maximum, agent_error, 1)
         metrics = {
             "formation_error": formation_error,
             "min_distance": min_distance,
             "min_distance_ratio": min_distance * (1.0 / d),
-            "collision": agent_collision.any(axis=1),
+            "collision": _fold(np.logical_or, agent_collision, 1),
             "violation": min_distance < VIOLATION_RATIO * d,
             "formation_reached": formation_error <= self._tol,
             "agent_error": agent_error,
@@ -585,24 +827,33 @@ class FormationCore:
             "agent_depth": depth,
             "_rel": rel,
             "_err_vec": err_vec,
+            "_cos": cos,
+            "_sin": sin,
         }
         return alpha, metrics
 
     def _store_metrics(self, sub: Any, m: dict[str, np.ndarray]) -> None:
+        if isinstance(sub, slice):
+            # Every environment: keep the fresh arrays themselves (no copies); the
+            # step hands the same arrays out as infos, so mark them shared.
+            self._metrics = {key: m[key] for key in _STORED_KEYS}
+            self._metrics_shared = True
+            return
         if not self._metrics:
             B = self.num_envs
-            for key in STEP_INFO_KEYS[:-1] + (
-                "agent_error",
-                "agent_min_distance",
-                "agent_collision",
-            ):
+            for key in _STORED_KEYS:
                 value = m[key]
                 self._metrics[key] = np.zeros((B,) + value.shape[1:], dtype=value.dtype)
+        elif self._metrics_shared:
+            # Copy on write: arrays already handed out as infos must not change.
+            self._metrics = {key: value.copy() for key, value in self._metrics.items()}
+        self._metrics_shared = False
         for key, store in self._metrics.items():
             store[sub] = m[key]
 
     def _step_infos(self) -> dict[str, Any]:
-        infos = {key: value.copy() for key, value in self._metrics.items()}
+        infos = dict(self._metrics)
+        self._metrics_shared = True
         infos["time_s"] = self.t * self.task.dt
         return infos
 
@@ -647,43 +898,20 @@ class FormationCore:
 
     # ----------------------------------------------------------- observation
     def _observe(self, sub: Any, m: dict[str, np.ndarray]) -> None:
-        """Write the observations of the environments ``sub`` into ``self._obs``."""
-        poses = self.poses[sub]
-        rel, err_vec = m["_rel"], m["_err_vec"]
-        theta = poses[..., 2]
-        if self._noisy_obs:
-            cfg = self.config
-            noise = self._normal(sub, (self.n_agents, 3))
-            measured = poses[..., :2] + cfg.position_noise * noise[..., :2]
-            if self._point:
-                theta = np.zeros_like(theta)
-            else:
-                theta = theta + cfg.heading_noise * noise[..., 2]
-                measured = measured + self._ell * np.stack(
-                    (np.cos(theta), np.sin(theta)), -1
-                )
-            rel = measured[:, self._others] - measured[:, :, None]
-            err_vec = self._edge_errors(rel)
-        in_place = isinstance(sub, slice)
-        obs = self._obs if in_place else self._obs[sub]
-        b, n = rel.shape[0], self.n_agents
-        sl = self._sl
-        weights = self._mask if self._complete else self._nbr_weights
-        obs[..., sl["formation_error"]] = np.einsum("bijk,ij->bik", err_vec, weights)
-        obs[..., sl["relative_positions"]] = rel.reshape(b, n, -1)
-        if not self._point:
-            cos, sin = np.cos(theta), np.sin(theta)
-            heading = obs[..., sl["heading"]]
-            heading[..., 0] = cos
-            heading[..., 1] = sin
-            # cos and sin of theta_j - theta_i by the addition formulas: no trig on the
-            # n^2 pairs.
-            cos_j, sin_j = cos[:, self._others], sin[:, self._others]
-            cos_i, sin_i = cos[:, :, None], sin[:, :, None]
-            relative = obs[..., sl["relative_headings"]].reshape(b, n, n - 1, 2)
-            relative[..., 0] = cos_j * cos_i + sin_j * sin_i
-            relative[..., 1] = sin_j * cos_i - cos_j * sin_i
-        if not in_place:
+        """Write the observations of the environments ``sub`` into ``self._obs``.
+
+        With every environment (``sub`` a slice) the observation is a fresh array
+        (constant fields copied from the template), so :meth:`step` can hand it out
+        without a copy; otherwise the rows ``sub`` of ``self._obs`` are overwritten.
+        """
+        b, n = m["agent_error"].shape
+        if isinstance(sub, slice):
+            self._obs = self._fresh_obs(b)
+            self._write_obs(self._obs, self.poses[sub], m, sub)
+        else:
+            obs = np.empty((b, n, self.obs_dim), dtype=np.float32)
+            obs[:] = self._obs_template
+            self._write_obs(obs, self.poses[sub], m, sub)
             self._obs[sub] = obs
 
     @property

@@ -58,20 +58,31 @@ def wrap_angle(theta: np.ndarray | float) -> np.ndarray:
     return (np.asarray(theta) + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def front_point(poses: np.ndarray, ell: float) -> np.ndarray:
+def front_point(
+    poses: np.ndarray,
+    ell: float,
+    *,
+    cos: np.ndarray | None = None,
+    sin: np.ndarray | None = None,
+) -> np.ndarray:
     """Front point ``alpha`` of eq. (20).
 
     Args:
         poses: ``(..., 3)`` ``[x, y, theta]`` [m, m, rad].
         ell: ``ell`` [m], distance of the front point ahead of the wheel axle.
+        cos: ``cos(theta)`` of the poses' headings, ``(...)``, when the caller
+            already has it (the env reuses it; pass both or neither).
+        sin: ``sin(theta)``, likewise.
 
     Returns:
         ``(..., 2)`` front-point positions [m].
     """
-    theta = poses[..., 2]
+    if cos is None or sin is None:
+        theta = poses[..., 2]
+        cos, sin = np.cos(theta), np.sin(theta)
     out = np.empty(poses.shape[:-1] + (2,))
-    out[..., 0] = poses[..., 0] + ell * np.cos(theta)
-    out[..., 1] = poses[..., 1] + ell * np.sin(theta)
+    out[..., 0] = poses[..., 0] + ell * cos
+    out[..., 1] = poses[..., 1] + ell * sin
     return out
 
 
@@ -107,7 +118,12 @@ def decoupling_inverse(theta: np.ndarray | float, ell: float) -> np.ndarray:
 
 
 def front_point_velocity_to_unicycle(
-    u: np.ndarray, theta: np.ndarray, ell: float
+    u: np.ndarray,
+    theta: np.ndarray | None,
+    ell: float,
+    *,
+    cos: np.ndarray | None = None,
+    sin: np.ndarray | None = None,
 ) -> np.ndarray:
     """Map a world-frame front-point velocity to unicycle commands, ``A^-1(theta) u``.
 
@@ -115,16 +131,27 @@ def front_point_velocity_to_unicycle(
 
     Args:
         u: ``(..., 2)`` desired front-point velocity [m/s].
-        theta: ``(...)`` headings [rad].
+        theta: ``(...)`` headings [rad]; may be ``None`` when ``cos`` and ``sin``
+            are given.
         ell: ``ell`` [m].
+        cos: ``cos(theta)`` when the caller already has it (pass both or neither).
+        sin: ``sin(theta)``, likewise.
 
     Returns:
         ``(..., 2)`` ``[v, omega]`` [m/s, rad/s].
     """
-    c, s = np.cos(theta), np.sin(theta)
+    if cos is None or sin is None:
+        c, s = np.cos(theta), np.sin(theta)
+    else:
+        c, s = cos, sin
     ux, uy = u[..., 0], u[..., 1]
     # Written into one buffer rather than np.stack: this runs every env step.
-    out = np.empty(np.broadcast_shapes(u.shape, np.shape(theta) + (2,)))
+    if np.shape(c) == u.shape[:-1]:
+        out = np.empty(
+            u.shape
+        )  # the env's case; np.broadcast_shapes costs microseconds
+    else:
+        out = np.empty(np.broadcast_shapes(u.shape, np.shape(c) + (2,)))
     out[..., 0] = c * ux + s * uy
     out[..., 1] = (c * uy - s * ux) * (1.0 / ell)
     return out
@@ -190,7 +217,10 @@ def step_unicycle(
         ratio = np.divide(np.sin(half), half, out=np.ones_like(half), where=half != 0.0)
         chord = (v * dt) * ratio
         mid = theta + half
-        out = np.empty(np.broadcast_shapes(poses.shape, commands.shape[:-1] + (3,)))
+        if poses.shape[:-1] == commands.shape[:-1]:
+            out = np.empty(poses.shape)  # the env's case; np.broadcast_shapes costs µs
+        else:
+            out = np.empty(np.broadcast_shapes(poses.shape, commands.shape[:-1] + (3,)))
         out[..., 0] = poses[..., 0] + chord * np.cos(mid)
         out[..., 1] = poses[..., 1] + chord * np.sin(mid)
         out[..., 2] = wrap_angle(theta + omega * dt)

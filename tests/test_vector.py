@@ -139,3 +139,36 @@ def test_every_scenario_resets_and_steps_in_a_batch(name):
     assert np.isfinite(obs).all()
     assert not infos["collision"].any()
     venv.step(np.zeros((2, venv.n_agents, 2)))
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(scenario="crowd10"),
+        dict(scenario="crowd10", position_noise=0.01, actuation_noise=0.05),
+    ],
+)
+def test_large_batches_evaluated_in_chunks_match_unchunked(monkeypatch, kwargs):
+    # Big batches are evaluated in chunks of environments (cache-sized); the result
+    # must be the same to the bit as one pass.
+    import formation_env.core as core
+
+    num_envs, steps = 40, 30
+    rng = np.random.default_rng(2)
+    actions = rng.uniform(-1, 1, (steps, num_envs, 10, 2))
+
+    def rollout():
+        venv = formation_env.vector_env(num_envs, max_cycles=12, **kwargs)
+        out = [venv.reset(seed=5)[0].copy()]
+        for a in actions:
+            obs, rew, term, trunc, infos = venv.step(a)
+            out += [obs.copy(), rew.copy(), infos["min_distance"].copy()]
+        return venv, out
+
+    monkeypatch.setattr(core, "_CHUNK_PAIRS", 10**9)
+    whole, expected = rollout()
+    monkeypatch.setattr(core, "_CHUNK_PAIRS", 3 * 90)  # chunks of 3 envs
+    chunked, got = rollout()
+    assert whole._chunk >= num_envs and chunked._chunk == 3
+    for a, b in zip(expected, got, strict=True):
+        assert np.array_equal(a, b)

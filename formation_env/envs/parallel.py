@@ -179,24 +179,28 @@ class FormationParallelEnv(ParallelEnv):  # noqa: D101 (docstring set below)
             raise TypeError(
                 f"actions must be a dict keyed by {self.agents}, got {type(actions).__name__}"
             )
-        missing = [a for a in self.agents if a not in actions]
-        extra = [a for a in actions if a not in self._action_spaces]
-        if missing or extra:
+        agents = self.possible_agents
+        # One check and one array for the usual call: every live agent's (2,) action.
+        if len(actions) != len(agents) or not all(a in actions for a in agents):
+            missing = [a for a in self.agents if a not in actions]
+            extra = [a for a in actions if a not in self._action_spaces]
             raise KeyError(
                 f"actions must have exactly the keys {self.agents}; missing {missing}, "
                 f"unknown {extra}"
             )
-        rows = []
-        for agent in self.possible_agents:
-            value = np.asarray(actions[agent], dtype=np.float64)
-            if value.shape != (2,):
-                raise ValueError(
-                    f"action of {agent} must have shape (2,), got {value.shape}; each robot "
-                    f"takes [ax, ay] in [-1, 1]"
-                )
-            rows.append(value)
-        obs, rewards, term, trunc, infos = self._core.step(np.stack(rows)[None])
-        agents = self.possible_agents
+        try:
+            joint = np.array([actions[a] for a in agents], dtype=np.float64)
+        except (ValueError, TypeError):
+            joint = None  # ragged or non-numeric: the loop below names the robot
+        if joint is None or joint.shape != (len(agents), 2):
+            for agent in agents:
+                value = np.asarray(actions[agent], dtype=np.float64)
+                if value.shape != (2,):
+                    raise ValueError(
+                        f"action of {agent} must have shape (2,), got {value.shape}; "
+                        f"each robot takes [ax, ay] in [-1, 1]"
+                    )
+        obs, rewards, term, trunc, infos = self._core.step(joint[None])
         obs_d = self._split(obs[0])
         rew_d = dict(zip(agents, rewards[0].tolist(), strict=True))
         done_term = bool(term[0, 0])
