@@ -179,11 +179,12 @@ class TrainConfig:
 #   seconds five times shorter in steps, which shortens the credit-assignment horizon;
 #   the policy is a velocity field, so it transfers to the evaluation's dt = 0.01 s
 #   (checked by the periodic evaluation, which always runs the scenario's defaults).
-# * Reward shaping: with the env's default weights the control cost (0.01 |a|^2 per
-#   step) is of the order of the progress reward per step and PPO learns to creep;
+# * Reward shaping: with the env's first default weights the control cost (0.01 |a|^2
+#   per step) was of the order of the progress reward per step and PPO learnt to creep;
 #   five times the progress weight, a tenth of the control cost and a five times larger
-#   collision penalty learn the pair in under 0.5 M robot-steps (with the defaults,
-#   none of 50 validation episodes succeeded after 1.25 M robot-steps).
+#   collision penalty learn the pair in under 0.5 M robot-steps (with the old weights,
+#   none of 50 validation episodes succeeded after 1.25 M robot-steps). The env's
+#   defaults are now these weights; the presets still spell them out.
 _SHAPING = {
     "dt": 0.05,
     "reward_progress": 5.0,
