@@ -16,15 +16,12 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import conversions, wrappers
 
-from formation_env.config import make_config
-from formation_env.core import FormationCore
-from formation_env.task import TaskInfo
+from formation_env.envs._shell import SingleTeamShell
 
 __all__ = ["FormationParallelEnv", "parallel_env", "env", "raw_env"]
 
@@ -87,7 +84,7 @@ See :class:`formation_env.config.EnvConfig` (all JSON values, all with units).
 """
 
 
-class FormationParallelEnv(ParallelEnv):  # noqa: D101 (docstring set below)
+class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstring set below)
     __doc__ = (
         "Formation control of unicycle robots, PettingZoo parallel API.\n" + _ENV_DOC
     )
@@ -99,11 +96,7 @@ class FormationParallelEnv(ParallelEnv):  # noqa: D101 (docstring set below)
     }
 
     def __init__(self, **kwargs: Any) -> None:
-        self.config = make_config(**kwargs)
-        self._core = FormationCore(1, self.config, autoreset=False)
-        self.task: TaskInfo = self._core.task
-        self.render_mode = self.config.render_mode
-        self.metadata = dict(self.metadata, render_fps=round(1.0 / self.task.dt))
+        self._init_shell(**kwargs)
         self.possible_agents = self.task.agents
         self.agents: list[str] = []
         n, obs_dim = self.task.n_agents, self.task.obs_dim
@@ -116,8 +109,6 @@ class FormationParallelEnv(ParallelEnv):  # noqa: D101 (docstring set below)
         }
         width = 2 if self.task.dynamics == "point" else 3
         self.state_space = spaces.Box(-np.inf, np.inf, (n * width,), np.float32)
-        self._renderer = None
-        self._ended = True
 
     # PettingZoo asks for the same space object on every call.
     def observation_space(self, agent: str) -> spaces.Box:
@@ -127,11 +118,6 @@ class FormationParallelEnv(ParallelEnv):  # noqa: D101 (docstring set below)
     def action_space(self, agent: str) -> spaces.Box:
         """Action space of one robot: ``Box(-1, 1, (2,), float32)``."""
         return self._action_spaces[agent]
-
-    @property
-    def core(self) -> FormationCore:
-        """The batched core (``num_envs = 1``) this env runs on."""
-        return self._core
 
     def reset(
         self, seed: int | None = None, options: dict | None = None
@@ -149,11 +135,7 @@ class FormationParallelEnv(ParallelEnv):  # noqa: D101 (docstring set below)
         """
         obs, infos = self._core.reset(seed=seed, options=options)
         self.agents = list(self.possible_agents)
-        self._ended = False
-        if self._renderer is not None:
-            self._renderer.reset()
-        if self.render_mode == "human":
-            self.render()
+        self._started()
         return self._split(obs[0]), self._agent_infos(infos)
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
@@ -219,20 +201,8 @@ class FormationParallelEnv(ParallelEnv):  # noqa: D101 (docstring set below)
         return dict(zip(self.possible_agents, obs, strict=True))
 
     def _agent_infos(self, infos: dict[str, Any]) -> dict[str, dict]:
-        team = {
-            "formation_error": float(infos["formation_error"][0]),
-            "min_distance": float(infos["min_distance"][0]),
-            "min_distance_ratio": float(infos["min_distance_ratio"][0]),
-            "collision": bool(infos["collision"][0]),
-            "violation": bool(infos["violation"][0]),
-            "formation_reached": bool(infos["formation_reached"][0]),
-            "time_s": float(infos["time_s"][0]),
-        }
-        episode = None
-        if "episode" in infos:
-            episode = {k: v[0].item() for k, v in infos["episode"].items()}
-            if np.isnan(episode["time_to_formation_s"]):
-                episode["time_to_formation_s"] = None
+        team = self._team_info(infos)
+        episode = team.pop("episode", None)
         errors = infos["agent_error"][0].tolist()
         nearest = infos["agent_min_distance"][0].tolist()
         collided = infos["agent_collision"][0].tolist()
@@ -248,32 +218,6 @@ class FormationParallelEnv(ParallelEnv):  # noqa: D101 (docstring set below)
                 info["episode"] = dict(episode)
             out[agent] = info
         return out
-
-    def state(self) -> np.ndarray:
-        """Global state: every robot's pose, flattened, float32 (m, m, rad)."""
-        return self._core.state()[0].astype(np.float32).ravel()
-
-    def render(self) -> np.ndarray | None:
-        """Draw the current state; an ``(H, W, 3)`` uint8 frame in ``rgb_array`` mode."""
-        if self.render_mode is None:
-            gymnasium.logger.warn(
-                "You are calling render method without specifying any render mode. "
-                "Pass render_mode='rgb_array' (or 'human') to parallel_env()."
-            )
-            return None
-        if self._renderer is None:
-            from formation_env.rendering import Renderer
-
-            self._renderer = Renderer(self.task, self.render_mode)
-        return self._renderer.draw(
-            self._core.poses[0], float(self._core.t[0] * self.task.dt)
-        )
-
-    def close(self) -> None:
-        """Release the renderer (safe to call twice)."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
 
 
 def parallel_env(**kwargs: Any) -> FormationParallelEnv:

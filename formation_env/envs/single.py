@@ -13,15 +13,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from formation_env.config import make_config
-from formation_env.core import FormationCore
+from formation_env.envs._shell import SingleTeamShell
 from formation_env.envs.parallel import _ENV_DOC
-from formation_env.task import TaskInfo
 
 __all__ = ["FormationEnv"]
 
 
-class FormationEnv(gym.Env[np.ndarray, np.ndarray]):  # noqa: D101 (docstring set below)
+class FormationEnv(SingleTeamShell, gym.Env[np.ndarray, np.ndarray]):  # noqa: D101 (docstring set below)
     __doc__ = (
         "Formation control of unicycle robots, centralised Gymnasium API.\n\n"
         "Observation ``Box((n * obs_dim,), float32)``: the robots' observations "
@@ -35,21 +33,10 @@ class FormationEnv(gym.Env[np.ndarray, np.ndarray]):  # noqa: D101 (docstring se
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
 
     def __init__(self, **kwargs: Any) -> None:
-        self.config = make_config(**kwargs)
-        self._core = FormationCore(1, self.config, autoreset=False)
-        self.task: TaskInfo = self._core.task
-        self.render_mode = self.config.render_mode
-        self.metadata = dict(self.metadata, render_fps=round(1.0 / self.task.dt))
+        self._init_shell(**kwargs)
         n, obs_dim = self.task.n_agents, self.task.obs_dim
         self.observation_space = spaces.Box(-np.inf, np.inf, (n * obs_dim,), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (2 * n,), np.float32)
-        self._renderer = None
-        self._ended = True
-
-    @property
-    def core(self) -> FormationCore:
-        """The batched core (``num_envs = 1``) this env runs on."""
-        return self._core
 
     def reset(
         self, *, seed: int | None = None, options: dict | None = None
@@ -59,12 +46,8 @@ class FormationEnv(gym.Env[np.ndarray, np.ndarray]):  # noqa: D101 (docstring se
         # The core draws from this env's np_random, so gym.make(...).reset(seed=s) and
         # parallel_env().reset(seed=s) start from the same state.
         obs, infos = self._core.reset(options=options, rngs=[self.np_random])
-        self._ended = False
-        if self._renderer is not None:
-            self._renderer.reset()
-        if self.render_mode == "human":
-            self.render()
-        return obs[0].ravel(), self._info(infos)
+        self._started()
+        return obs[0].ravel(), self._team_info(infos)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
         """Advance the team by ``dt`` with the joint action ``(2 n,)``."""
@@ -87,52 +70,5 @@ class FormationEnv(gym.Env[np.ndarray, np.ndarray]):  # noqa: D101 (docstring se
             float(rewards[0].mean()),
             terminated,
             truncated,
-            self._info(infos),
+            self._team_info(infos),
         )
-
-    def _info(self, infos: dict[str, Any]) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            key: infos[key][0].item()
-            for key in (
-                "formation_error",
-                "min_distance",
-                "min_distance_ratio",
-                "collision",
-                "violation",
-                "formation_reached",
-                "time_s",
-            )
-        }
-        if "episode" in infos:
-            episode = {k: v[0].item() for k, v in infos["episode"].items()}
-            if np.isnan(episode["time_to_formation_s"]):
-                episode["time_to_formation_s"] = None
-            out["episode"] = episode
-        return out
-
-    def state(self) -> np.ndarray:
-        """Global state: every robot's pose, flattened, float32 (m, m, rad)."""
-        return self._core.state()[0].astype(np.float32).ravel()
-
-    def render(self) -> np.ndarray | None:
-        """Draw the current state; an ``(H, W, 3)`` uint8 frame in ``rgb_array`` mode."""
-        if self.render_mode is None:
-            gym.logger.warn(
-                "You are calling render method without specifying any render mode. "
-                "You can specify the render_mode at initialization, e.g. "
-                'gym.make("formation_env/Formation-v0", render_mode="rgb_array")'
-            )
-            return None
-        if self._renderer is None:
-            from formation_env.rendering import Renderer
-
-            self._renderer = Renderer(self.task, self.render_mode)
-        return self._renderer.draw(
-            self._core.poses[0], float(self._core.t[0] * self.task.dt)
-        )
-
-    def close(self) -> None:
-        """Release the renderer (safe to call twice)."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
