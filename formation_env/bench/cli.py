@@ -188,7 +188,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.list:
-        return _list()
+        try:
+            return _list()
+        except BrokenPipeError:
+            # `formation-bench --list | head`: the reader left; nothing is wrong.
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
     from formation_env.bench.benchmark import (
         ControllerUnavailable,
         check_target,
