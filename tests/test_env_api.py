@@ -140,3 +140,9 @@ def test_max_cycles_truncates_everyone_and_empties_agents():
     assert all(trunc.values()) and not any(term.values())
     assert env.agents == []
     assert infos["robot_0"]["episode"]["length"] == 7
+
+
+@pytest.mark.parametrize("n", [2, 3, 7, 30])
+def test_observation_size_formula(n):
+    # README and the env docstring state obs_dim = 7 n - 2.
+    assert formation_env.ObsLayout(n).size == 7 * n - 2
