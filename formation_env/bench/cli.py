@@ -15,6 +15,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 from collections.abc import Sequence
@@ -185,6 +186,10 @@ def _list() -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``formation-bench``; returns the exit status."""
+    # Learned controllers load torch lazily; in this process it would otherwise start a
+    # thread per core, and their small MLPs run about 3x faster on one (the worker
+    # processes already use one). numpy's BLAS pools were set up at import already.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.list:
@@ -192,8 +197,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _list()
         except BrokenPipeError:
             # `formation-bench --list | head`: the reader left; nothing is wrong.
-            import os
-
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             return 0
     from formation_env.bench.benchmark import (
