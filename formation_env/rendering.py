@@ -34,11 +34,12 @@ import numpy as np
 from gymnasium import logger
 from gymnasium.error import DependencyNotInstalled
 
+from formation_env.config import RENDER_MODES
+from formation_env.kinematics import front_point
 from formation_env.task import TaskInfo
 
 __all__ = ["Renderer", "save_video", "record_episode", "RENDER_MODES"]
 
-RENDER_MODES = ("human", "rgb_array")
 
 _INSTALL_HINT = 'run `pip install "formation-env[render]"`'
 
@@ -226,7 +227,7 @@ class Renderer:
         centres = poses[:, :2]
         theta = poses[:, 2]
         heading = np.column_stack((np.cos(theta), np.sin(theta)))
-        alpha = centres if self._point else centres + self.task.ell * heading
+        alpha = centres if self._point else front_point(poses, self.task.ell)
         ghosts = alpha.mean(axis=0) + self._offsets - self._offsets.mean(axis=0)
 
         t_s = float(t_s)
