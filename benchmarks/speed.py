@@ -92,8 +92,8 @@ def _interleave(
 
 
 # ------------------------------------------------------------------ (a) dict API
-def _formation_parallel(n: int) -> Callable[[int], None]:
-    env = formation_env.parallel_env(n_agents=n, max_cycles=MAX_CYCLES, dt=DT)
+def _dict_stepper(env: Any) -> Callable[[int], None]:
+    """Step a PettingZoo parallel env with 256 pre-drawn random actions, in a cycle."""
     env.reset(seed=SEED)
     rng = np.random.default_rng(SEED)
     space = env.action_space(env.possible_agents[0])
@@ -111,31 +111,22 @@ def _formation_parallel(n: int) -> Callable[[int], None]:
             env.reset()
 
     return step
+
+
+def _formation_parallel(n: int) -> Callable[[int], None]:
+    return _dict_stepper(
+        formation_env.parallel_env(n_agents=n, max_cycles=MAX_CYCLES, dt=DT)
+    )
 
 
 def _mpe_parallel(n: int) -> Callable[[int], None]:
     from mpe2 import simple_spread_v3
 
-    env = simple_spread_v3.parallel_env(
-        N=n, continuous_actions=True, max_cycles=MAX_CYCLES
+    return _dict_stepper(
+        simple_spread_v3.parallel_env(
+            N=n, continuous_actions=True, max_cycles=MAX_CYCLES
+        )
     )
-    env.reset(seed=SEED)
-    rng = np.random.default_rng(SEED)
-    space = env.action_space(env.possible_agents[0])
-    actions = [
-        {
-            a: rng.uniform(space.low, space.high).astype(np.float32)
-            for a in env.possible_agents
-        }
-        for _ in range(256)
-    ]
-
-    def step(k: int) -> None:
-        env.step(actions[k % 256])
-        if not env.agents:
-            env.reset()
-
-    return step
 
 
 # ------------------------------------------------------------- (b) batched arrays
