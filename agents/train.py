@@ -502,6 +502,38 @@ def _load_init_weights(model: Any, path: str | Path, cfg: TrainConfig) -> None:
             f"--init-from: {path} is not a {cfg.scenario} {cfg.algo} model with "
             f"net_arch {cfg.net_arch}: {error}"
         ) from None
+    if cfg.algo == "residual_ppo":
+        _rescale_residual_head(model, _saved_residual_scale(path), cfg.residual_scale)
+
+
+def _saved_residual_scale(path: Path) -> float | None:
+    """The ``residual_scale`` in the metadata beside a model file (None: unknown)."""
+    meta = Path(path).with_suffix(".json")
+    if not meta.is_file():
+        return None
+    value = json.loads(meta.read_text()).get("residual_scale")
+    return None if value is None else float(value)
+
+
+def _rescale_residual_head(model: Any, saved: float | None, scale: float) -> None:
+    """Keep a loaded residual policy's behaviour under a new ``--residual-scale``.
+
+    The applied residual is ``scale * clip(a, -1, 1)`` with ``a`` the Gaussian action.
+    Multiplying the action head (mean weights and bias) by ``saved / scale`` and
+    shifting its log-std by ``log(saved / scale)`` gives the same distribution of
+    applied residuals wherever the old mean and noise stayed inside the clip; with a
+    larger scale the policy can then learn to use the new authority.
+    """
+    import torch
+
+    if saved is None or saved == scale:
+        return
+    factor = saved / scale
+    policy = model.policy
+    with torch.no_grad():
+        policy.action_net.weight.mul_(factor)
+        policy.action_net.bias.mul_(factor)
+        policy.log_std.add_(float(np.log(factor)))
 
 
 def _model_bytes(model: Any) -> bytes:

@@ -443,3 +443,40 @@ def test_shipped_models_carry_no_local_paths():
         with zipfile.ZipFile(path) as archive:
             data = json.loads(archive.read("data"))
         assert data["tensorboard_log"] is None, path.name
+
+
+def test_init_from_with_another_residual_scale_keeps_the_applied_residual(tmp_path):
+    from agents.residual import compose
+    from agents.train import _load_init_weights, build_model
+
+    first = train(
+        tiny_config(
+            tmp_path, algo="residual_ppo", total_timesteps=256, run_name="half"
+        )
+    )
+    assert first.metadata["residual_scale"] == 0.5
+    saved, _ = load_model(first.model_path)
+    cfg = tiny_config(tmp_path, algo="residual_ppo", run_name="probe", residual_scale=1.0)
+    from agents.residual import make_base
+
+    env = FormationVecEnv(
+        cfg.num_teams,
+        base=make_base(formation_env.parallel_env(scenario="pair")),
+        residual_scale=1.0,
+        scenario="pair",
+        **cfg.env_kwargs,
+    )
+    wider = build_model(cfg, env)
+    _load_init_weights(wider, first.model_path, cfg)
+    obs = torch.as_tensor(env.reset())
+    with torch.no_grad():
+        old = saved.policy.get_distribution(obs).distribution
+        new = wider.policy.get_distribution(obs).distribution
+    # Same distribution of applied residuals scale * a: means and stds scale by 1/2.
+    torch.testing.assert_close(new.mean * 1.0, old.mean * 0.5)
+    torch.testing.assert_close(new.stddev * 1.0, old.stddev * 0.5)
+    base = np.zeros((len(obs), 2), np.float32)
+    inside = np.clip(old.mean.numpy(), -0.99, 0.99)
+    np.testing.assert_allclose(
+        compose(base, inside / 2, 1.0), compose(base, inside, 0.5), atol=1e-6
+    )
