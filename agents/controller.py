@@ -58,7 +58,7 @@ import numpy as np
 
 from agents.residual import BASE_DIM, augment, compose, make_base
 from agents.runstate import sha256_file
-from formation_env.neighbours import from_full, knn_layout
+from formation_env.neighbours import knn_layout, knn_observation
 from formation_env.policy import BatchController
 
 __all__ = [
@@ -141,6 +141,14 @@ def knn_slots(metadata: dict[str, Any]) -> int | None:
     if isinstance(obs, dict) and obs.get("kind") == "k_nearest":
         return obs.get("k")
     return None
+
+
+def knn_obstacle_slots(metadata: dict[str, Any]) -> int:
+    """The obstacle slots a k-nearest model reads (0: none, or a full-layout model)."""
+    obs = metadata.get("observation")
+    if isinstance(obs, dict) and obs.get("kind") == "k_nearest":
+        return int(obs.get("obstacles") or 0)
+    return 0
 
 
 def _task_differences(saved: dict[str, Any], current: dict[str, Any]) -> list[str]:
@@ -267,6 +275,8 @@ def _safe_policy(path: Path, metadata: dict[str, Any], device: str) -> SafePolic
     extra = BASE_DIM if residual else 0
     if k is not None:
         expected = {"k": k, "extra": extra, "width": kwargs.get("width")}
+        if knn_obstacle_slots(metadata):
+            expected["obstacles"] = knn_obstacle_slots(metadata)
     else:
         expected = {"n_agents": metadata["n_agents"], "extra": extra}
     if kwargs != expected:
@@ -417,9 +427,10 @@ class LearnedController(BatchController):
             if self.residual
             else None
         )
+        self.obstacle_slots = knn_obstacle_slots(metadata)
         obs_dim = self.task.obs_dim
         if self.k_neighbours is not None:
-            obs_dim = knn_layout(self.k_neighbours).size
+            obs_dim = knn_layout(self.k_neighbours, obstacles=self.obstacle_slots).size
         expected = (obs_dim + (BASE_DIM if self.residual else 0),)
         if tuple(model.observation_space.shape) != expected:
             raise ModelLoadError(
@@ -432,6 +443,7 @@ class LearnedController(BatchController):
             "algo": self.algo,
             "trained_scenario": metadata.get("scenario"),
             "k_neighbours": self.k_neighbours,
+            "obstacle_slots": self.obstacle_slots,
             "residual_scale": self.residual_scale if self.residual else None,
             "base": metadata.get("base") if self.residual else None,
             "timesteps": metadata.get("timesteps"),
@@ -512,8 +524,10 @@ class LearnedController(BatchController):
         base = None
         if self.residual:
             base = np.asarray(self.base.act_batch(obs), np.float64)
-        if self.k_neighbours is not None and self.task.observe_others:
-            obs = from_full(self.layout, obs, self.k_neighbours)
+        if self.k_neighbours is not None:
+            obs = knn_observation(
+                self.layout, obs, self.k_neighbours, self.obstacle_slots
+            )
         if self.residual:
             obs = augment(obs, base)
         return obs, base

@@ -111,14 +111,26 @@ class NeighbourSetFeatures(BaseFeaturesExtractor):
     The robot's own part (heading, error over ``d``, the fine error channel and the
     extra entries) is concatenated with the pooled features.
 
+    With ``obstacles > 0`` the input also holds that many obstacle slots
+    (``formation_env.obstacles``: disc centre relative to the front point, radius,
+    mask); a second set network ``phi_obstacles`` (``obstacle_width`` features per
+    disc: centre over ``d``, radius, edge distance and proximity over ``d``, mask),
+    pooled the same way, appends its features *after* the extra entries, so the
+    features of a model without obstacle slots are a prefix of these (see
+    ``agents.train``'s ``--init-from``). A task without obstacles has only padding
+    slots, whose pooled features are zero.
+
     Args:
-        observation_space: per-slot ``Box((knn_layout(k).size + extra,))``.
+        observation_space: per-slot ``Box((knn_layout(k, obstacles=...).size + extra,))``.
         k: neighbour slots.
         extra: trailing entries passed through (2 for residual PPO).
         width: features per neighbour (output of ``phi``).
+        obstacles: obstacle slots (0: none).
+        obstacle_width: features per obstacle (output of ``phi_obstacles``).
     """
 
     SLOT_FEATURES = 12
+    OBSTACLE_FEATURES = 6
 
     def __init__(
         self,
@@ -126,45 +138,44 @@ class NeighbourSetFeatures(BaseFeaturesExtractor):
         k: int,
         extra: int = 0,
         width: int = 64,
+        obstacles: int = 0,
+        obstacle_width: int = 32,
     ):
-        from torch import nn
 
         from formation_env.neighbours import knn_layout
 
-        layout = knn_layout(int(k))
-        super().__init__(observation_space, 6 + int(extra) + 2 * int(width))
+        layout = knn_layout(int(k), obstacles=int(obstacles))
+        pooled_obstacles = 2 * int(obstacle_width) if obstacles else 0
+        super().__init__(
+            observation_space, 6 + int(extra) + 2 * int(width) + pooled_obstacles
+        )
         expected = layout.size + int(extra)
         if observation_space.shape != (expected,):
             raise ValueError(
-                f"NeighbourSetFeatures for k = {k}, extra = {extra} expects "
-                f"observations of shape ({expected},), got {observation_space.shape}"
+                f"NeighbourSetFeatures for k = {k}, obstacles = {obstacles}, extra = "
+                f"{extra} expects observations of shape ({expected},), got "
+                f"{observation_space.shape}"
             )
         self.k, self.extra, self.obs_size = int(k), int(extra), layout.size
+        self.obstacles = int(obstacles)
         self._sl = {name: (s.start, s.stop) for name, s in layout.slices.items()}
-        self.phi = nn.Sequential(
-            nn.Linear(self.SLOT_FEATURES, width),
-            nn.Tanh(),
-            nn.Linear(width, width),
-            nn.Tanh(),
-        )
+        self.phi = _set_mlp(self.SLOT_FEATURES, width)
+        if self.obstacles:
+            self.phi_obstacles = _set_mlp(self.OBSTACLE_FEATURES, obstacle_width)
 
-    def _field(self, obs: torch.Tensor, name: str, width: int = 0) -> torch.Tensor:
+    def _field(
+        self, obs: torch.Tensor, name: str, width: int = 0, slots: int = 0
+    ) -> torch.Tensor:
         start, stop = self._sl[name]
         out = obs[:, start:stop]
-        return out.reshape(len(obs), self.k, width) if width else out
+        return out.reshape(len(obs), slots or self.k, width) if width else out
 
-    def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        """``(batch, obs_dim + extra)`` -> ``(batch, features_dim)``."""
-        obs = observations
-        d = self._field(obs, "min_distance").clamp_min(1e-6)
-        error = self._field(obs, "formation_error") / d
-        fine = torch.clamp(error / FINE_SCALE, -1.0, 1.0)
+    def _neighbour_slots(self, obs: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
         rel = self._field(obs, "neighbour_positions", 2) / d[:, :, None]
         desired = self._field(obs, "neighbour_desired", 2) / d[:, :, None]
         graph = self._field(obs, "neighbour_is_graph", 1)
-        valid = self._field(obs, "neighbour_valid", 1)
         dist = torch.linalg.vector_norm(rel, dim=-1, keepdim=True)
-        slots = torch.cat(
+        return torch.cat(
             [
                 rel,
                 dist,
@@ -173,16 +184,52 @@ class NeighbourSetFeatures(BaseFeaturesExtractor):
                 graph,
                 (rel - desired) * graph,
                 self._field(obs, "neighbour_headings", 2),
-                valid,
+                self._field(obs, "neighbour_valid", 1),
             ],
             dim=-1,
         )
-        h = self.phi(slots) * valid
-        count = valid.sum(dim=1).clamp_min(1.0)
-        mean = h.sum(dim=1) / count
-        # Padding slots must never win the max: push them far below any tanh output.
-        peak = (h - 4.0 * (1.0 - valid)).amax(dim=1) * (valid.amax(dim=1) > 0)
+
+    def _obstacle_slots(self, obs: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+        discs = self._field(obs, "obstacles", 3, self.obstacles) / d[:, :, None]
+        centre, radius = discs[..., :2], discs[..., 2:3]
+        edge = torch.linalg.vector_norm(centre, dim=-1, keepdim=True) - radius
+        mask = self._field(obs, "obstacle_mask", 1, self.obstacles)
+        return torch.cat([centre, radius, edge, torch.relu(1.5 - edge), mask], dim=-1)
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        """``(batch, obs_dim + extra)`` -> ``(batch, features_dim)``."""
+        obs = observations
+        d = self._field(obs, "min_distance").clamp_min(1e-6)
+        error = self._field(obs, "formation_error") / d
+        fine = torch.clamp(error / FINE_SCALE, -1.0, 1.0)
+        slots = self._neighbour_slots(obs, d)
+        mean, peak = _pool(self.phi(slots), slots[..., -1:])
         parts = [self._field(obs, "heading"), error, fine, mean, peak]
         if self.extra:
             parts.append(obs[:, self.obs_size :])
+        if self.obstacles:
+            discs = self._obstacle_slots(obs, d)
+            parts.extend(_pool(self.phi_obstacles(discs), discs[..., -1:]))
         return torch.cat(parts, dim=1)
+
+
+def _set_mlp(inputs: int, width: int) -> torch.nn.Module:
+    """The per-slot network of a DeepSets branch: two tanh layers of ``width``."""
+    from torch import nn
+
+    return nn.Sequential(
+        nn.Linear(inputs, width), nn.Tanh(), nn.Linear(width, width), nn.Tanh()
+    )
+
+
+def _pool(h: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Masked mean and masked max of per-slot features ``(batch, slots, width)``.
+
+    Both are zero when no slot is valid; padding slots never count.
+    """
+    h = h * valid
+    count = valid.sum(dim=1).clamp_min(1.0)
+    mean = h.sum(dim=1) / count
+    # Padding slots must never win the max: push them far below any tanh output.
+    peak = (h - 4.0 * (1.0 - valid)).amax(dim=1) * (valid.amax(dim=1) > 0)
+    return mean, peak

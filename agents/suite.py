@@ -100,6 +100,7 @@ def make_env(cfg: Any, base_factory: Callable[[Any], Any] | None) -> Any:
                 base=base_factory(task) if base_factory else None,
                 residual_scale=cfg.residual_scale,
                 k_neighbours=cfg.k_neighbours,
+                obstacle_slots=cfg.obstacle_slots,
                 scenario=name,
                 **_part_kwargs(name, cfg.env_kwargs),
             )

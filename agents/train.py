@@ -98,6 +98,10 @@ class TrainConfig:
     the full observation and an MLP, tied to the team size (required for ``mix``)."""
     features_width: int = 64
     """k-nearest policies: features per neighbour slot of the DeepSets extractor."""
+    obstacle_slots: int = 0
+    """k-nearest policies: obstacle slots the policy reads (the nearest discs,
+    ``formation_env.obstacles``; 4 = every slot the env observes; 0: none), through
+    a second DeepSets branch."""
     algo: str = "ppo"
     """``ppo`` (from scratch) or ``residual_ppo`` (vector field + bounded residual)."""
     total_timesteps: int = 2_000_000
@@ -212,6 +216,23 @@ class TrainConfig:
         k = self.k_neighbours
         if k is not None and (isinstance(k, bool) or not isinstance(k, int) or k < 1):
             raise ValueError(f"k_neighbours must be a positive integer, got {k!r}")
+        self._check_obstacle_slots()
+
+    def _check_obstacle_slots(self) -> None:
+        from formation_env.obstacles import OBSERVED_OBSTACLES
+
+        slots = self.obstacle_slots
+        if slots in (0, OBSERVED_OBSTACLES) and not isinstance(slots, bool):
+            if slots and self.k_neighbours is None:
+                raise ValueError(
+                    f"--obstacle-slots {slots} needs --k-neighbours K (the full "
+                    f"observation holds the task's obstacles already)"
+                )
+            return
+        raise ValueError(
+            f"obstacle_slots must be 0 or {OBSERVED_OBSTACLES} (the obstacles every "
+            f"env observes), got {slots!r}"
+        )
 
     @property
     def scenario_names(self) -> list[str]:
@@ -454,8 +475,9 @@ def _task_fields(cfg: TrainConfig, task: Any) -> dict[str, Any]:
     record = task_record(task)
     return {
         "n_agents": None,
-        "obs_dim": knn_layout(cfg.k_neighbours).size,
-        "observation": {"kind": "k_nearest", "k": cfg.k_neighbours},
+        "obs_dim": knn_layout(cfg.k_neighbours, obstacles=cfg.obstacle_slots).size,
+        "observation": {"kind": "k_nearest", "k": cfg.k_neighbours}
+        | ({"obstacles": cfg.obstacle_slots} if cfg.obstacle_slots else {}),
         "scenarios": cfg.scenario_names,
         "task": {key: record[key] for key in FAMILY_KEYS},
     }
@@ -496,7 +518,7 @@ def _load_init_weights(model: Any, path: str | Path, cfg: TrainConfig) -> None:
         with zipfile.ZipFile(path) as archive:
             weights = archive.read("policy.pth")
         params = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
-        model.policy.load_state_dict(params)
+        model.policy.load_state_dict(_widen(params, model.policy.state_dict()))
     except (KeyError, RuntimeError, TypeError, zipfile.BadZipFile, OSError) as error:
         raise ValueError(
             f"--init-from: {path} is not a {cfg.scenario} {cfg.algo} model with "
@@ -504,6 +526,39 @@ def _load_init_weights(model: Any, path: str | Path, cfg: TrainConfig) -> None:
         ) from None
     if cfg.algo == "residual_ppo":
         _rescale_residual_head(model, _saved_residual_scale(path), cfg.residual_scale)
+
+
+def _widen(saved: dict[str, Any], fresh: dict[str, Any]) -> dict[str, Any]:
+    """``saved`` weights laid into a network with more inputs (``--obstacle-slots``).
+
+    A k-nearest network with obstacle slots appends its obstacle features after the
+    features of the same network without them, so an old model's first policy and
+    value layers become the left columns of the new ones and the new columns start
+    at zero: the widened policy acts exactly as the old one until training moves
+    them. The obstacle branch keeps its fresh initialisation. Any other mismatch is
+    left to ``load_state_dict`` to report.
+    """
+    widened = any(".phi_obstacles." in name for name in fresh) and not any(
+        ".phi_obstacles." in name for name in saved
+    )
+    if not widened:
+        return saved
+    out = dict(saved)
+    for name, tensor in fresh.items():
+        old = saved.get(name)
+        if old is None and ".phi_obstacles." in name:
+            out[name] = tensor
+        elif (
+            old is not None
+            and old.ndim == 2
+            and tensor.ndim == 2
+            and old.shape[0] == tensor.shape[0]
+            and old.shape[1] < tensor.shape[1]
+        ):
+            wide = tensor.new_zeros(tensor.shape)
+            wide[:, : old.shape[1]] = old
+            out[name] = wide
+    return out
 
 
 def _saved_residual_scale(path: Path) -> float | None:
@@ -765,7 +820,7 @@ def build_model(cfg: TrainConfig, env: Any) -> Any:
             "k": cfg.k_neighbours,
             "extra": env.extra,
             "width": cfg.features_width,
-        }
+        } | ({"obstacles": cfg.obstacle_slots} if cfg.obstacle_slots else {})
     return PPO(
         "MlpPolicy",
         env,
@@ -867,6 +922,7 @@ def train(cfg: TrainConfig) -> RunResult:
             base=base,
             residual_scale=cfg.residual_scale,
             k_neighbours=cfg.k_neighbours,
+            obstacle_slots=cfg.obstacle_slots,
             scenario=cfg.scenario,
             **cfg.env_kwargs,
         )

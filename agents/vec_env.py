@@ -61,6 +61,8 @@ class FormationVecEnv(VecEnv):
             (only with ``base``).
         k_neighbours: give the policy the k-nearest observation with this many
             slots (``None``: the full observation).
+        obstacle_slots: with ``k_neighbours``, also this many obstacle slots (the
+            task's nearest discs, zero padding for a task without obstacles; 0: none).
         **env_kwargs: keyword arguments of ``formation_env.vector_env``.
 
     Attributes:
@@ -75,6 +77,7 @@ class FormationVecEnv(VecEnv):
         base: BatchController | None = None,
         residual_scale: float = 0.5,
         k_neighbours: int | None = None,
+        obstacle_slots: int = 0,
         **env_kwargs: Any,
     ) -> None:
         self.core = formation_env.vector_env(num_teams, autoreset=True, **env_kwargs)
@@ -90,9 +93,15 @@ class FormationVecEnv(VecEnv):
         self.extra = BASE_DIM if base is not None else 0
         self.k_neighbours = None if k_neighbours is None else int(k_neighbours)
         self.scenario = env_kwargs.get("scenario")
+        self.obstacle_slots = int(obstacle_slots)
+        if self.obstacle_slots and self.k_neighbours is None:
+            raise ValueError(
+                f"obstacle_slots={obstacle_slots} needs k_neighbours (the full "
+                f"observation holds the task's obstacles already)"
+            )
         dim = self.core.obs_dim
         if self.k_neighbours is not None:
-            dim = knn_layout(self.k_neighbours).size
+            dim = knn_layout(self.k_neighbours, obstacles=self.obstacle_slots).size
         obs_space = spaces.Box(-np.inf, np.inf, (dim + self.extra,), np.float32)
         act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.env_time_s = 0.0
@@ -116,7 +125,9 @@ class FormationVecEnv(VecEnv):
     ) -> np.ndarray:
         """What the policy reads ``(..., n, dim)`` from the core's observations."""
         if self.k_neighbours is not None:
-            obs = from_full(self.task.layout, obs, self.k_neighbours)
+            obs = from_full(
+                self.task.layout, obs, self.k_neighbours, self.obstacle_slots
+            )
         if base_actions is not None:
             obs = augment(obs, base_actions)
         return obs
@@ -279,11 +290,13 @@ class MixedFormationVecEnv(VecEnv):
         if len(spaces_) != 1:
             raise ValueError(
                 f"parts show different observation shapes {sorted(spaces_)}; give "
-                f"every part the same k_neighbours (and the same base or none)"
+                f"every part the same k_neighbours and obstacle_slots (and the same "
+                f"base or none)"
             )
         self.parts = list(parts)
         self.extra = parts[0].extra
         self.k_neighbours = parts[0].k_neighbours
+        self.obstacle_slots = parts[0].obstacle_slots
         self._bounds = np.cumsum([0] + [p.num_envs for p in parts])
         self._team_offsets = np.cumsum([0] + [p.num_teams for p in parts])
         super().__init__(

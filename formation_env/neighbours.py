@@ -43,6 +43,8 @@ __all__ = [
     "knn_layout",
     "nearest",
     "from_full",
+    "knn_observation",
+    "obstacle_fields",
 ]
 
 DEFAULT_K = 6
@@ -68,9 +70,22 @@ def knn_fields(k: int) -> dict[str, tuple[int, ...]]:
     }
 
 
-def knn_layout(k: int, n_agents: int = 2) -> ObsLayout:
-    """The k-nearest layout (its slices do not depend on ``n_agents``)."""
-    return ObsLayout(n_agents, tuple(knn_fields(k).items()), with_others=False)
+def obstacle_fields(count: int) -> dict[str, tuple[int, ...]]:
+    """The obstacle fields ``name -> shape`` of ``count`` slots (``formation_env.obstacles``)."""
+    return {"obstacles": (count, 3), "obstacle_mask": (count,)}
+
+
+def knn_layout(k: int, n_agents: int = 2, obstacles: int = 0) -> ObsLayout:
+    """The k-nearest layout (its slices do not depend on ``n_agents``).
+
+    Args:
+        k: neighbour slots.
+        n_agents: team size (only for the layout's record).
+        obstacles: obstacle slots after the neighbour slots (0: none), as an env with
+            obstacles and ``observation="k_nearest"`` lays them out.
+    """
+    fields = knn_fields(k) | (obstacle_fields(obstacles) if obstacles else {})
+    return ObsLayout(n_agents, tuple(fields.items()), with_others=False)
 
 
 def nearest(
@@ -125,19 +140,23 @@ def nearest(
     return out
 
 
-def from_full(layout: ObsLayout, observations: np.ndarray, k: int) -> np.ndarray:
+def from_full(
+    layout: ObsLayout, observations: np.ndarray, k: int, obstacles: int = 0
+) -> np.ndarray:
     """The k-nearest observation computed from full observations.
 
     Args:
         layout: the full layout of the observations (``with_others=True``).
         observations: ``(..., obs_dim)`` full observations.
         k: neighbour slots.
+        obstacles: obstacle slots of the result (0: none); copied from the
+            observations' own obstacle fields, zero (padding) where the task has none.
 
     Returns:
-        ``(..., knn_layout(k).size)`` float32 observations in :func:`knn_layout`.
+        ``(..., knn_layout(k, obstacles=obstacles).size)`` float32 observations.
 
     Raises:
-        ValueError: the layout has no per-other-robot fields.
+        ValueError: the layout has no per-other-robot fields, or other obstacle slots.
     """
     if not layout.with_others:
         raise ValueError(
@@ -152,12 +171,76 @@ def from_full(layout: ObsLayout, observations: np.ndarray, k: int) -> np.ndarray
         layout.get(obs, "relative_headings"),
         k,
     )
-    target = knn_layout(k, layout.n_agents)
+    target = knn_layout(k, layout.n_agents, obstacles)
     out = np.empty(obs.shape[:-1] + (target.size,), np.float32)
     for name in ("heading", "formation_error", "min_distance"):
         out[..., target.slices[name]] = layout.get(obs, name)
     for name, value in picked.items():
         out[..., target.slices[name]] = value.reshape(obs.shape[:-1] + (-1,))
+    _copy_obstacles(layout, obs, target, out, obstacles)
+    return out
+
+
+def _copy_obstacles(
+    layout: ObsLayout, obs: np.ndarray, target: ObsLayout, out: np.ndarray, count: int
+) -> None:
+    """Write ``target``'s obstacle slots: the task's own, or padding (zeros)."""
+    if not count:
+        return
+    have = layout.fields.get("obstacle_mask")
+    if have is None:
+        for name in obstacle_fields(count):
+            out[..., target.slices[name]] = 0.0
+        return
+    if have != (count,):
+        raise ValueError(
+            f"the observations hold {have[0]} obstacle slots, the policy reads "
+            f"{count}; use a model made for {have[0]} obstacle slots"
+        )
+    for name in obstacle_fields(count):
+        out[..., target.slices[name]] = layout.get(obs, name).reshape(
+            obs.shape[:-1] + (-1,)
+        )
+
+
+def knn_observation(
+    layout: ObsLayout, observations: np.ndarray, k: int, obstacles: int = 0
+) -> np.ndarray:
+    """A k-nearest policy's input from an env's observations, full or k-nearest.
+
+    Full observations go through :func:`from_full`; k-nearest ones (an env built with
+    ``observation="k_nearest", k_neighbours=k``) are rearranged into
+    :func:`knn_layout` with ``obstacles`` slots (copied, or zero padding for a task
+    without obstacles; a task's obstacles are dropped when ``obstacles`` is 0).
+
+    Args:
+        layout: the observations' layout (the env's ``task.layout``).
+        observations: ``(..., obs_dim)``.
+        k: neighbour slots the policy reads.
+        obstacles: obstacle slots the policy reads (0: none).
+
+    Returns:
+        ``(..., knn_layout(k, obstacles=obstacles).size)`` float32.
+
+    Raises:
+        ValueError: the observations hold another number of neighbour or obstacle
+            slots.
+    """
+    if layout.with_others:
+        return from_full(layout, observations, k, obstacles)
+    if layout.fields.get("neighbour_valid") != (k,):
+        raise ValueError(
+            f"the observations hold {layout.fields.get('neighbour_valid')} neighbour "
+            f"slots, the policy reads {k}; build the env with k_neighbours={k}"
+        )
+    obs = np.asarray(observations)
+    target = knn_layout(k, layout.n_agents, obstacles)
+    out = np.empty(obs.shape[:-1] + (target.size,), np.float32)
+    for name in ("heading", "formation_error", "min_distance", *NEIGHBOUR_FIELDS):
+        out[..., target.slices[name]] = layout.get(obs, name).reshape(
+            obs.shape[:-1] + (-1,)
+        )
+    _copy_obstacles(layout, obs, target, out, obstacles)
     return out
 
 

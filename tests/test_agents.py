@@ -450,13 +450,13 @@ def test_init_from_with_another_residual_scale_keeps_the_applied_residual(tmp_pa
     from agents.train import _load_init_weights, build_model
 
     first = train(
-        tiny_config(
-            tmp_path, algo="residual_ppo", total_timesteps=256, run_name="half"
-        )
+        tiny_config(tmp_path, algo="residual_ppo", total_timesteps=256, run_name="half")
     )
     assert first.metadata["residual_scale"] == 0.5
     saved, _ = load_model(first.model_path)
-    cfg = tiny_config(tmp_path, algo="residual_ppo", run_name="probe", residual_scale=1.0)
+    cfg = tiny_config(
+        tmp_path, algo="residual_ppo", run_name="probe", residual_scale=1.0
+    )
     from agents.residual import make_base
 
     env = FormationVecEnv(
@@ -480,3 +480,52 @@ def test_init_from_with_another_residual_scale_keeps_the_applied_residual(tmp_pa
     np.testing.assert_allclose(
         compose(base, inside / 2, 1.0), compose(base, inside, 0.5), atol=1e-6
     )
+
+
+def test_init_from_a_model_without_obstacle_slots_acts_the_same(tmp_path):
+    """--obstacle-slots widens the network; the new inputs start with zero weight."""
+    from agents.controller import LearnedController
+
+    first = train(
+        tiny_config(
+            tmp_path,
+            scenario="mix",
+            algo="ppo",
+            scenarios=["pair:2", "triangle:2"],
+            k_neighbours=3,
+            total_timesteps=256,
+            run_name="narrow",
+        )
+    )
+    wide = train(
+        tiny_config(
+            tmp_path,
+            scenario="mix",
+            algo="ppo",
+            scenarios=["pair:2", "corridor:2"],
+            k_neighbours=3,
+            obstacle_slots=4,
+            total_timesteps=1,
+            n_epochs=1,
+            learning_rate=1e-12,
+            run_name="wide",
+            init_from=str(first.model_path),
+        )
+    )
+    assert wide.metadata["observation"] == {"kind": "k_nearest", "k": 3, "obstacles": 4}
+    for scenario in ("triangle", "corridor"):
+        env = formation_env.vector_env(3, scenario=scenario)
+        obs, _ = env.reset(seed=4)
+        a = LearnedController(env, first.model_path, check_task=False).act_batch(obs)
+        b = LearnedController(env, wide.model_path, check_task=False).act_batch(obs)
+        np.testing.assert_allclose(a, b, atol=1e-5)
+    with pytest.raises(ValueError, match="obstacle_slots must be 0 or 4"):
+        tiny_config(
+            tmp_path,
+            scenario="mix",
+            scenarios=["pair:2"],
+            k_neighbours=3,
+            obstacle_slots=2,
+        )
+    with pytest.raises(ValueError, match="needs --k-neighbours"):
+        tiny_config(tmp_path, obstacle_slots=4)

@@ -112,3 +112,51 @@ def test_padding_for_small_teams():
 def test_bad_options(kwargs, match):
     with pytest.raises(ValueError, match=match):
         formation_env.parallel_env(scenario="triangle", **kwargs)
+
+
+@pytest.mark.parametrize("scenario", ["corridor", "obstacle_field"])
+def test_obstacle_slots_from_full_and_from_knn_equal_the_env_option(scenario):
+    from formation_env.neighbours import knn_observation
+
+    knn = formation_env.vector_env(
+        2, scenario=scenario, observation="k_nearest", k_neighbours=4
+    )
+    full = formation_env.vector_env(2, scenario=scenario)
+    a, _ = knn.reset(seed=3)
+    b, _ = full.reset(seed=3)
+    assert knn_layout(4, obstacles=4).fields == knn.task.layout.fields
+    rng = np.random.default_rng(2)
+    for _ in range(10):
+        np.testing.assert_allclose(from_full(full.task.layout, b, 4, 4), a, atol=1e-6)
+        np.testing.assert_array_equal(knn_observation(knn.task.layout, a, 4, 4), a)
+        np.testing.assert_allclose(
+            knn_observation(full.task.layout, b, 4, 4), a, atol=1e-6
+        )
+        actions = rng.uniform(-1, 1, (2, 3, 2))
+        a, *_ = knn.step(actions)
+        b, *_ = full.step(actions)
+
+
+def test_obstacle_slots_pad_tasks_without_obstacles_and_drop_on_request():
+    from formation_env.neighbours import knn_observation
+
+    full = formation_env.vector_env(2, scenario="triangle")
+    obs, _ = full.reset(seed=0)
+    wide = from_full(full.task.layout, obs, 3, obstacles=4)
+    layout = knn_layout(3, obstacles=4)
+    assert wide.shape[-1] == layout.size == knn_layout(3).size + 16
+    assert not layout.get(wide, "obstacles").any()
+    assert not layout.get(wide, "obstacle_mask").any()
+    np.testing.assert_array_equal(
+        wide[..., : knn_layout(3).size], from_full(full.task.layout, obs, 3)
+    )
+    # An obstacle task read by a policy without obstacle slots: the discs are dropped.
+    corridor = formation_env.vector_env(1, scenario="corridor")
+    o, _ = corridor.reset(seed=0)
+    assert knn_observation(corridor.task.layout, o, 3).shape[-1] == knn_layout(3).size
+    with pytest.raises(ValueError, match="obstacle slots"):
+        from_full(corridor.task.layout, o, 3, obstacles=2)
+    knn = formation_env.vector_env(1, scenario="triangle", observation="k_nearest")
+    k_obs, _ = knn.reset(seed=0)
+    with pytest.raises(ValueError, match="k_neighbours=3"):
+        knn_observation(knn.task.layout, k_obs, 3)
