@@ -98,6 +98,12 @@ class TrainConfig:
     the full observation and an MLP, tied to the team size (required for ``mix``)."""
     features_width: int = 64
     """k-nearest policies: features per neighbour slot of the DeepSets extractor."""
+    distill_from: str | None = None
+    """``ppo`` only: before PPO, fit the policy to this teacher by DAgger
+    (``agents.distill``): a model file (``.zip``) or a controller name (e.g.
+    ``residual_ppo``, the shipped model of each scenario)."""
+    distill_rounds: int = 4
+    """``--distill-from``: DAgger rounds after the teacher's own rollouts."""
     obstacle_slots: int = 0
     """k-nearest policies: obstacle slots the policy reads (the nearest discs,
     ``formation_env.obstacles``; 4 = every slot the env observes; 0: none), through
@@ -217,6 +223,19 @@ class TrainConfig:
         if k is not None and (isinstance(k, bool) or not isinstance(k, int) or k < 1):
             raise ValueError(f"k_neighbours must be a positive integer, got {k!r}")
         self._check_obstacle_slots()
+        self._check_distill()
+
+    def _check_distill(self) -> None:
+        if self.distill_from is None:
+            return
+        if self.algo != "ppo":
+            raise ValueError(
+                f"--distill-from fits a plain policy; it needs --algo ppo, not "
+                f"{self.algo!r} (a residual policy starts from its base already)"
+            )
+        rounds = self.distill_rounds
+        if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 0:
+            raise ValueError(f"distill_rounds must be an integer >= 0, got {rounds!r}")
 
     def _check_obstacle_slots(self) -> None:
         from formation_env.obstacles import OBSERVED_OBSTACLES
@@ -526,6 +545,12 @@ def _load_init_weights(model: Any, path: str | Path, cfg: TrainConfig) -> None:
         ) from None
     if cfg.algo == "residual_ppo":
         _rescale_residual_head(model, _saved_residual_scale(path), cfg.residual_scale)
+
+
+def _distill(model: Any, cfg: TrainConfig) -> dict[str, Any]:
+    from agents.distill import distill
+
+    return distill(model, cfg)
 
 
 def _widen(saved: dict[str, Any], fresh: dict[str, Any]) -> dict[str, Any]:
@@ -937,6 +962,8 @@ def train(cfg: TrainConfig) -> RunResult:
         model = build_model(cfg, env)
         if cfg.init_from:
             _load_init_weights(model, cfg.init_from, cfg)
+        if cfg.distill_from:
+            state["distill"] = _distill(model, cfg)
         # PPO(seed=...) seeded the env with `seed` (team b -> seed + b), which would
         # reuse evaluation seeds; the training teams start at TRAIN_SEED_BASE instead.
         env.seed(TRAIN_SEED_BASE + 10_000 * cfg.seed)
@@ -1143,6 +1170,7 @@ def _finish(
             # learning curve travels with the model.
             "history": read_jsonl(run_dir / "evaluations.jsonl", "evaluation"),
         }
+        | ({"distill": state["distill"]} if state.get("distill") else {})
     )
     atomic_write(run_dir / "model.json", json.dumps(meta, indent=2) + "\n")
     return meta
@@ -1271,7 +1299,7 @@ def _parser() -> argparse.ArgumentParser:
             parser.add_argument(flag, type=int, help=help_text)
         elif f.name == "target_kl":
             parser.add_argument(flag, type=float, help=help_text)
-        elif f.name in ("run_name", "init_from"):
+        elif f.name in ("run_name", "init_from", "distill_from"):
             parser.add_argument(flag, type=str, help=help_text)
         else:
             parser.add_argument(flag, type=type(default), help=help_text)

@@ -529,3 +529,32 @@ def test_init_from_a_model_without_obstacle_slots_acts_the_same(tmp_path):
         )
     with pytest.raises(ValueError, match="needs --k-neighbours"):
         tiny_config(tmp_path, obstacle_slots=4)
+
+
+def test_distill_fits_a_plain_policy_to_its_teacher(tmp_path):
+    """DAgger from the vector field on the pair: the student copies the teacher."""
+    from agents.distill import _input_fn, _Recorder, _student
+    from agents.train import build_model
+
+    cfg = tiny_config(tmp_path, distill_from="vector_field", distill_rounds=1)
+    env = FormationVecEnv(cfg.num_teams, scenario="pair", **cfg.env_kwargs)
+    fresh = build_model(cfg, env)
+    result = train(cfg)
+    record = result.metadata["distill"]
+    assert [r["actor"] for r in record["rounds"]] == ["teacher", "student"]
+    assert record["rounds"][0]["success"]["pair"] == 1.0
+    assert record["rounds"][1]["samples"] > record["rounds"][0]["samples"] > 0
+    # On fresh starts the distilled policy is far closer to the teacher than before.
+    probe = formation_env.vector_env(4, scenario="pair", autoreset=False)
+    obs, _ = probe.reset(seed=123)
+    teacher = formation_env.policy.load_controller("vector_field", probe)
+    to_input = _input_fn(cfg, probe.task.layout)
+    target = teacher.act_batch(obs)
+    before = np.mean((_student(fresh.policy)(to_input(obs)) - target) ** 2)
+    after = np.mean((_student(result.model.policy)(to_input(obs)) - target) ** 2)
+    assert after < 0.5 * before
+    assert isinstance(
+        _Recorder(probe, teacher, None, to_input).act_batch(obs), np.ndarray
+    )
+    with pytest.raises(ValueError, match="needs --algo ppo"):
+        tiny_config(tmp_path, algo="residual_ppo", distill_from="vector_field")

@@ -1,0 +1,211 @@
+"""Behaviour cloning with DAgger: a plain policy that starts from a teacher's behaviour.
+
+PPO from scratch on the tight triangle learns to cut inside ``d`` (and collides in 2 %
+of fresh episodes), and a plain ``mix`` policy from scratch did not learn within an
+hour. ``formation-train --algo ppo --distill-from TEACHER`` first fits the fresh
+policy to a teacher controller on the run's scenarios, DAgger-style (Ross, Gordon and
+Bagnell, "A reduction of imitation learning and structured prediction to no-regret
+online learning", 2011):
+
+* round 0 rolls out the teacher and records, every ``STRIDE`` steps, each robot's
+  policy input and the teacher's action;
+* each later round rolls out the student (its deterministic action) and labels the
+  states *it* visits with the teacher's action, so the student learns to recover
+  from its own mistakes;
+* after every round the policy's mean action is refit (mean squared error, Adam) on
+  all samples so far.
+
+The rollouts use each scenario's own settings (``dt = 0.01 s``, the benchmark's
+task), on seeds from :data:`DISTILL_SEED_BASE` (apart from every evaluation and
+training seed). PPO then trains on from the fitted policy; the result is a plain
+policy: no base controller runs at acting time. The teacher is a model file
+(``.zip``, e.g. a residual PPO model) or any controller name (``residual_ppo``: the
+shipped model of each scenario).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["DISTILL_SEED_BASE", "STRIDE", "distill"]
+
+DISTILL_SEED_BASE = 5_000_000
+"""First seed of the distillation rollouts (training starts at 1 000 000 + 10 000 x seed,
+evaluation seeds are below 1 000 000)."""
+
+STRIDE = 5
+"""Record every ``STRIDE``-th step of a rollout (consecutive steps are near copies)."""
+
+EPOCHS = 8
+"""Passes over all samples after each round."""
+
+MINIBATCH = 2048
+"""Samples per gradient step of the fit."""
+
+LEARNING_RATE = 1e-3
+"""Adam step size of the fit."""
+
+
+def _teacher(source: str, env: Any) -> Any:
+    """The teacher controller of ``env``: a model file or a controller name."""
+    from formation_env.policy import load_controller
+
+    if source.endswith(".zip"):
+        from agents.controller import LearnedController
+
+        return LearnedController(env, source, check_task=False)
+    return load_controller(source, env)
+
+
+class _Recorder:
+    """Acts for one rollout and records ``(policy input, teacher action)`` pairs.
+
+    Args:
+        env: the rollout's ``vector_env`` (finished environments are not recorded).
+        teacher: the teacher controller.
+        student: ``f(inputs) -> actions`` of the policy, or ``None`` (teacher acts).
+        to_input: ``f(observations) -> policy inputs``.
+    """
+
+    def __init__(self, env: Any, teacher: Any, student: Any, to_input: Any) -> None:
+        self.env, self.teacher, self.student, self.to_input = (
+            env,
+            teacher,
+            student,
+            to_input,
+        )
+        self.inputs: list[np.ndarray] = []
+        self.targets: list[np.ndarray] = []
+        self._calls = 0
+
+    def act_batch(self, observations: np.ndarray) -> np.ndarray:
+        """Teacher's labels recorded; the student's (or teacher's) actions returned."""
+        target = np.asarray(self.teacher.act_batch(observations), np.float32)
+        inputs = self.to_input(observations)
+        if self._calls % STRIDE == 0:
+            live = ~np.asarray(self.env.done, bool)
+            self.inputs.append(inputs[live].reshape(-1, inputs.shape[-1]))
+            self.targets.append(target[live].reshape(-1, 2))
+        self._calls += 1
+        if self.student is None:
+            return target
+        return self.student(inputs)
+
+
+def _student(policy: Any) -> Any:
+    import torch
+
+    def act(inputs: np.ndarray) -> np.ndarray:
+        flat = torch.as_tensor(inputs.reshape(-1, inputs.shape[-1]))
+        with torch.no_grad():
+            out = policy._predict(flat, deterministic=True).numpy()
+        return np.clip(out, -1.0, 1.0).reshape(inputs.shape[:-1] + (2,))
+
+    return act
+
+
+def _input_fn(cfg: Any, layout: Any) -> Any:
+    """The plain policy's input from the env's full observations (as the VecEnv)."""
+    from formation_env.neighbours import knn_observation
+
+    if cfg.k_neighbours is None:
+        return lambda obs: np.asarray(obs, np.float32)
+    return lambda obs: knn_observation(
+        layout, obs, cfg.k_neighbours, cfg.obstacle_slots
+    )
+
+
+def _collect(cfg: Any, policy: Any, round_: int, teams: list[tuple[str, int]]) -> Any:
+    """One round over every scenario: samples and the success rate per scenario."""
+    import formation_env
+    from formation_env.rollout import rollout
+
+    inputs, targets, success = [], [], {}
+    for index, (name, count) in enumerate(teams):
+        env = formation_env.vector_env(count, scenario=name, autoreset=False)
+        recorder = _Recorder(
+            env,
+            _teacher(cfg.distill_from, env),
+            None if round_ == 0 else _student(policy),
+            _input_fn(cfg, env.task.layout),
+        )
+        seed = DISTILL_SEED_BASE + 100_000 * round_ + 1_000 * index + 10 * cfg.seed
+        episodes = rollout(recorder, env, seed=seed)
+        success[name] = float(np.mean([bool(e.metrics["success"]) for e in episodes]))
+        inputs += recorder.inputs
+        targets += recorder.targets
+    return np.concatenate(inputs), np.concatenate(targets), success
+
+
+def _fit(policy: Any, inputs: np.ndarray, targets: np.ndarray, seed: int) -> float:
+    """Refit the policy's mean action on all samples; returns the last epoch's MSE."""
+    import torch
+
+    x, y = torch.as_tensor(inputs), torch.as_tensor(targets)
+    params = [
+        p
+        for name, p in policy.named_parameters()
+        if not name.startswith(("value_net", "mlp_extractor.value_net"))
+        and name != "log_std"
+    ]
+    optimiser = torch.optim.Adam(params, lr=LEARNING_RATE)
+    generator = torch.Generator().manual_seed(seed)
+    loss_sum = 0.0
+    for _ in range(EPOCHS):
+        order = torch.randperm(len(x), generator=generator)
+        loss_sum, batches = 0.0, 0
+        for start in range(0, len(x), MINIBATCH):
+            pick = order[start : start + MINIBATCH]
+            mean = policy.action_net(
+                policy.mlp_extractor.forward_actor(policy.extract_features(x[pick]))
+            )
+            loss = torch.mean((mean - y[pick]) ** 2)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            loss_sum, batches = loss_sum + loss.item(), batches + 1
+        loss_sum /= max(1, batches)
+    return loss_sum
+
+
+def distill(model: Any, cfg: Any) -> dict[str, Any]:
+    """Fit ``model``'s policy to the teacher ``cfg.distill_from`` (DAgger rounds).
+
+    Args:
+        model: the fresh SB3 PPO model (plain: ``cfg.algo == "ppo"``).
+        cfg: the :class:`agents.train.TrainConfig` (``distill_from``,
+            ``distill_rounds``, the scenarios and their teams, the input layout).
+
+    Returns:
+        A record for the model's metadata: teacher, samples, the fit's mean squared
+        error per round, and the teacher's (round 0) and the student's (later
+        rounds) success rate per scenario on the rollouts.
+    """
+    from agents.suite import MIX, parse_scenarios
+
+    teams = (
+        parse_scenarios(cfg.scenarios)
+        if cfg.scenario == MIX
+        else [(cfg.scenario, cfg.num_teams)]
+    )
+    policy = model.policy
+    policy.set_training_mode(True)
+    inputs = np.empty((0, policy.observation_space.shape[0]), np.float32)
+    targets = np.empty((0, 2), np.float32)
+    record: dict[str, Any] = {"teacher": cfg.distill_from, "rounds": []}
+    for round_ in range(cfg.distill_rounds + 1):
+        x, y, success = _collect(cfg, policy, round_, teams)
+        inputs, targets = np.concatenate([inputs, x]), np.concatenate([targets, y])
+        mse = _fit(policy, inputs, targets, cfg.seed + round_)
+        record["rounds"].append(
+            {
+                "actor": "teacher" if round_ == 0 else "student",
+                "success": success,
+                "samples": int(len(inputs)),
+                "mse": mse,
+            }
+        )
+    policy.set_training_mode(False)
+    return record
