@@ -981,10 +981,8 @@ def train(cfg: TrainConfig) -> RunResult:
             reset_num_timesteps=not resumed,
             tb_log_name="ppo",
         )
-    except KeyboardInterrupt:
-        path = callback.write()
-        where = f"checkpoint {path}" if path else "no checkpoint yet"
-        print(f"\ninterrupted: {where}; continue with --resume", file=sys.stderr)
+    except BaseException as error:  # Ctrl-C, or a crash (an evaluation, the env)
+        _checkpoint_on_failure(callback, error)
         raise
     learn_time = time.perf_counter() - start
     callback.boundary(final=True)
@@ -992,6 +990,25 @@ def train(cfg: TrainConfig) -> RunResult:
     meta = _finish(cfg, task, state, callback, env, learn_time)
     env.close()
     return RunResult(run_dir / "model.zip", meta, model)
+
+
+def _checkpoint_on_failure(callback: Any, error: BaseException) -> None:
+    """Keep the weights of a run that stops on Ctrl-C or an exception, and say so.
+
+    Only the rollout in progress is lost: ``--resume`` continues from the checkpoint.
+    A failure to write it is reported without hiding the original error.
+    """
+    try:
+        path = callback.write()
+        where = f"checkpoint {path}" if path else "no checkpoint yet"
+    except Exception as failure:  # noqa: BLE001 - the original error matters more
+        where = f"no checkpoint (writing it failed: {failure})"
+    what = (
+        "interrupted"
+        if isinstance(error, KeyboardInterrupt)
+        else f"stopped by {type(error).__name__}: {error}"
+    )
+    print(f"\n{what}; {where}; continue with --resume", file=sys.stderr)
 
 
 def _round_budget(cfg: TrainConfig, slots: int) -> TrainConfig:

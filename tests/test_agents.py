@@ -280,19 +280,24 @@ def test_init_from_starts_from_a_models_weights(tmp_path):
         )
 
 
-def test_interrupt_writes_a_checkpoint_and_resume_finishes(tmp_path, monkeypatch):
+@pytest.mark.parametrize("error", [KeyboardInterrupt, RuntimeError])
+def test_interrupt_writes_a_checkpoint_and_resume_finishes(
+    tmp_path, monkeypatch, error, capsys
+):
+    """Ctrl-C or a crash (here in the env) keeps the weights; --resume finishes."""
     calls = {"n": 0}
     original = FormationVecEnv.step_wait
 
     def flaky(self):
         calls["n"] += 1
         if calls["n"] == 100:
-            raise KeyboardInterrupt
+            raise error("boom")
         return original(self)
 
     monkeypatch.setattr(FormationVecEnv, "step_wait", flaky)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(error):
         train(tiny_config(tmp_path, total_timesteps=1024, checkpoint_every=10_000))
+    assert "continue with --resume" in capsys.readouterr().err
     ckpts = list((tmp_path / "pair__ppo__0" / "checkpoints").glob("ckpt_*.zip"))
     assert len(ckpts) == 1
     monkeypatch.setattr(FormationVecEnv, "step_wait", original)
