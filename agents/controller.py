@@ -496,7 +496,9 @@ class LearnedController(BatchController):
             problems.append(
                 f"scenario {task.scenario!r} is not one it covers {covered}"
             )
-        saved = self.metadata.get("task") or {}
+        saved = (self.metadata.get("tasks") or {}).get(task.scenario) or (
+            self.metadata.get("task") or {}
+        )
         record = {key: task_record(task)[key] for key in FAMILY_KEYS}
         problems += _task_differences(saved, record)
         if not problems:

@@ -453,8 +453,13 @@ def _command(cfg: TrainConfig) -> str:
 
 
 def _score(summary: dict[str, Any]) -> float:
-    # Collisions weigh five times a lost success: safety first when picking a model.
-    return summary["success_rate"] - 5.0 * summary["collision_rate"]
+    # Collisions weigh five times a lost success: safety first when picking a model;
+    # an episode inside 0.98 d (a violation) weighs as much as a lost success.
+    return (
+        summary["success_rate"]
+        - 5.0 * summary["collision_rate"]
+        - summary["violation_rate"]
+    )
 
 
 def _metadata(
@@ -491,15 +496,33 @@ def _task_fields(cfg: TrainConfig, task: Any) -> dict[str, Any]:
             "obs_dim": task.obs_dim,
             "task": task_record(task),
         }
-    record = task_record(task)
+    families = {
+        name: {key: task_record(scenario_task(name))[key] for key in FAMILY_KEYS}
+        for name in cfg.scenario_names
+    }
+    first = next(iter(families.values()))
     return {
         "n_agents": None,
         "obs_dim": knn_layout(cfg.k_neighbours, obstacles=cfg.obstacle_slots).size,
         "observation": {"kind": "k_nearest", "k": cfg.k_neighbours}
         | ({"obstacles": cfg.obstacle_slots} if cfg.obstacle_slots else {}),
         "scenarios": cfg.scenario_names,
-        "task": {key: record[key] for key in FAMILY_KEYS},
+        # What every covered scenario shares, and each one's own family (the paper's
+        # experiments have another d than the rest of the suite).
+        "task": {
+            key: value
+            for key, value in first.items()
+            if all(f[key] == value for f in families.values())
+        },
+        "tasks": families,
     }
+
+
+def scenario_task(name: str) -> Any:
+    """The ``TaskInfo`` of a scenario at its defaults (what evaluations run)."""
+    import formation_env
+
+    return formation_env.vector_env(1, scenario=name).task
 
 
 def _base_params(base: Any) -> dict[str, Any]:
