@@ -563,3 +563,15 @@ def test_distill_fits_a_plain_policy_to_its_teacher(tmp_path):
     )
     with pytest.raises(ValueError, match="needs --algo ppo"):
         tiny_config(tmp_path, algo="residual_ppo", distill_from="vector_field")
+
+
+def test_a_mix_model_records_each_scenarios_task_family(tmp_path):
+    from agents.train import _task_fields
+
+    cfg = tiny_config(
+        tmp_path, scenario="mix", scenarios=["pair:2", "paper_exp1:1"], k_neighbours=3
+    )
+    fields = _task_fields(cfg, None)
+    assert "d" not in fields["task"] and fields["task"]["dt"] == 0.01
+    d = {name: family["d"] for name, family in fields["tasks"].items()}
+    assert d["pair"] == 0.2 and abs(d["paper_exp1"] - 0.14 * 2**0.5) < 1e-12
