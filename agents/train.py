@@ -1344,6 +1344,14 @@ def _parser() -> argparse.ArgumentParser:
         else:
             parser.add_argument(flag, type=type(default), help=help_text)
     parser.add_argument(
+        "--curriculum",
+        metavar="NAME",
+        help="run the stages of a curriculum (agents.curriculum.CURRICULA: "
+        + ", ".join(_curricula())
+        + "), each from the last one's model; only --out, --seed, --progress-bar, "
+        "--tensorboard, --torch-threads and --verbose apply",
+    )
+    parser.add_argument(
         "--export",
         metavar="FOLDER",
         help="after training, copy model.zip/.json to "
@@ -1353,19 +1361,50 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+_CURRICULUM_COMMON = (
+    "out",
+    "seed",
+    "progress_bar",
+    "tensorboard",
+    "torch_threads",
+    "verbose",
+)
+
+
+def _run_from_args(args: dict[str, Any]) -> tuple[TrainConfig, RunResult]:
+    """One run, or every stage of ``--curriculum`` (the last stage's result)."""
+    curriculum = args.pop("curriculum", None)
+    scenario = args.pop("scenario", TrainConfig.scenario)
+    algo = args.pop("algo", TrainConfig.algo)
+    if curriculum is None:
+        cfg = make_config(scenario, algo, **args)
+        return cfg, train(cfg)
+    from agents.curriculum import run_curriculum, stage_configs
+
+    other = sorted(set(args) - set(_CURRICULUM_COMMON))
+    if other:
+        raise ValueError(
+            f"--curriculum sets every stage's options itself; drop "
+            f"{', '.join('--' + o.replace('_', '-') for o in other)} (only "
+            f"{', '.join('--' + c.replace('_', '-') for c in _CURRICULUM_COMMON)} "
+            f"apply)"
+        )
+    last = stage_configs(curriculum, **args)[-1]
+    return last, run_curriculum(curriculum, **args)
+
+
+def _curricula() -> list[str]:
+    from agents.curriculum import CURRICULA
+
+    return sorted(CURRICULA)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point of ``formation-train``."""
     args = vars(_parser().parse_args(argv))
     export = args.pop("export", None)
-    scenario = args.pop("scenario", TrainConfig.scenario)
-    algo = args.pop("algo", TrainConfig.algo)
     try:
-        cfg = make_config(scenario, algo, **args)
-    except ValueError as error:
-        print(f"formation-train: error: {error}", file=sys.stderr)
-        return 2
-    try:
-        result = train(cfg)
+        cfg, result = _run_from_args(args)
     except (FileExistsError, FileNotFoundError, ValueError) as error:
         print(f"formation-train: error: {error}", file=sys.stderr)
         return 2

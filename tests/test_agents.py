@@ -575,3 +575,69 @@ def test_a_mix_model_records_each_scenarios_task_family(tmp_path):
     assert "d" not in fields["task"] and fields["task"]["dt"] == 0.01
     d = {name: family["d"] for name, family in fields["tasks"].items()}
     assert d["pair"] == 0.2 and abs(d["paper_exp1"] - 0.14 * 2**0.5) < 1e-12
+
+
+def test_curriculum_runs_stages_in_order_and_continues(tmp_path, monkeypatch):
+    from agents import curriculum as cur
+
+    tiny = dict(
+        total_timesteps=256,
+        num_teams=4,
+        n_steps=32,
+        batch_size=128,
+        n_epochs=1,
+        eval_every=256,
+        eval_episodes=2,
+        final_episodes=2,
+        checkpoint_every=256,
+        env_kwargs={"max_cycles": 40},
+    )
+    stages = (
+        cur.Stage(
+            "first",
+            tiny | {"distill_from": "vector_field", "distill_rounds": 0},
+            from_previous=False,
+        ),
+        cur.Stage("second", tiny | {"learning_rate": 1e-4}),
+    )
+    monkeypatch.setitem(
+        cur.CURRICULA, "tiny", cur.Curriculum("tiny", "pair", "ppo", stages)
+    )
+    common = {"out": str(tmp_path), "progress_bar": False, "tensorboard": False}
+    first_dir, second_dir = cur.stage_dirs("tiny", tmp_path)
+    calls = {"n": 0}
+    original = FormationVecEnv.step_wait
+
+    def fail_in_second_stage(self):
+        if (first_dir / "model.json").is_file():
+            calls["n"] += 1
+            if calls["n"] == 10:
+                raise KeyboardInterrupt
+        return original(self)
+
+    monkeypatch.setattr(FormationVecEnv, "step_wait", fail_in_second_stage)
+    with pytest.raises(KeyboardInterrupt):
+        cur.run_curriculum("tiny", **common)
+    assert cur._finished(first_dir) and not cur._finished(second_dir)
+    stamp = (first_dir / "model.json").stat().st_mtime_ns
+    monkeypatch.setattr(FormationVecEnv, "step_wait", original)
+    result = cur.run_curriculum("tiny", **common)
+    assert (first_dir / "model.json").stat().st_mtime_ns == stamp  # not rerun
+    assert result.metadata["train_config"]["init_from"] == str(first_dir / "model.zip")
+    assert result.metadata["train_config"]["learning_rate"] == 1e-4
+    assert cur._finished(second_dir)
+    # Done: a third call trains nothing and returns the last stage's model.
+    again = cur.run_curriculum("tiny", **common)
+    assert again.model_path == second_dir / "model.zip" and again.model is None
+    with pytest.raises(ValueError, match="unknown curriculum"):
+        cur.run_curriculum("nope")
+
+
+def test_shipped_curricula_build_valid_configs(tmp_path):
+    from agents.curriculum import CURRICULA, stage_configs
+
+    for name in CURRICULA:
+        configs = stage_configs(name, out=str(tmp_path))
+        assert configs and all(c.run_dir.parent == tmp_path for c in configs)
+        for before, after in zip(configs, configs[1:]):
+            assert after.init_from in (None, str(before.run_dir / "model.zip"))
