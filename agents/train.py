@@ -16,7 +16,7 @@ What a run does, top to bottom:
    fixed validation seeds logged next to the ``vector_field`` baseline on the same
    seeds (``<run>/evaluations.jsonl``), the best model by validation score saved as
    ``<run>/model.zip``, and checkpoints every ``checkpoint_every`` steps
-   (``<run>/checkpoints/``), also written on Ctrl-C;
+   (``<run>/checkpoints/``), also written on Ctrl-C and when the run stops on an exception;
 4. evaluate the saved model on the final seeds with the scenario's *default* env
    kwargs (as the benchmark does) and write ``model.json`` beside ``model.zip``.
 
@@ -167,7 +167,7 @@ class TrainConfig:
     final_seed: int = 0
     """First seed of the final evaluation (the benchmark's default seeds)."""
     checkpoint_every: int = 500_000
-    """Write a checkpoint every this many robot-steps (and on Ctrl-C and at the end)."""
+    """Write a checkpoint every this many robot-steps (and on Ctrl-C, on an exception and at the end)."""
     torch_threads: int = 1
     """Torch CPU threads (1 is fastest for small MLPs on few cores)."""
     progress_bar: bool = True
