@@ -167,7 +167,8 @@ class TrainConfig:
     final_seed: int = 0
     """First seed of the final evaluation (the benchmark's default seeds)."""
     checkpoint_every: int = 500_000
-    """Write a checkpoint every this many robot-steps (and on Ctrl-C, on an exception and at the end)."""
+    """Write a checkpoint every this many robot-steps (and on Ctrl-C, on an
+    exception and at the end)."""
     torch_threads: int = 1
     """Torch CPU threads (1 is fastest for small MLPs on few cores)."""
     progress_bar: bool = True

@@ -639,5 +639,5 @@ def test_shipped_curricula_build_valid_configs(tmp_path):
     for name in CURRICULA:
         configs = stage_configs(name, out=str(tmp_path))
         assert configs and all(c.run_dir.parent == tmp_path for c in configs)
-        for before, after in zip(configs, configs[1:]):
+        for before, after in zip(configs, configs[1:], strict=False):
             assert after.init_from in (None, str(before.run_dir / "model.zip"))
