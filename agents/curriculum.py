@@ -104,11 +104,11 @@ CURRICULA: dict[str, Curriculum] = {
             "residual_ppo",
             (
                 Stage("mixture", {}, from_previous=False),
-                Stage("suite", _SUITE_STAGE | {"residual_scale": 1.0}),
+                Stage("suite", _SUITE_STAGE),
             ),
             "The general residual model: the 12-scenario mixture from scratch (the "
-            "mix preset), then the whole suite with obstacle slots, twice the "
-            "residual's authority and a faster-convergence reward.",
+            "mix preset), then the whole suite with obstacle slots and a "
+            "faster-convergence reward.",
         ),
         Curriculum(
             "mix_ppo",

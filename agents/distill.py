@@ -195,6 +195,11 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
     inputs = np.empty((0, policy.observation_space.shape[0]), np.float32)
     targets = np.empty((0, 2), np.float32)
     record: dict[str, Any] = {"teacher": cfg.distill_from, "rounds": []}
+    if str(cfg.distill_from).endswith(".zip"):
+        from agents.runstate import sha256_file
+
+        # The file may be replaced later (a newer shipped model): keep which it was.
+        record["teacher_sha256"] = sha256_file(cfg.distill_from)
     for round_ in range(cfg.distill_rounds + 1):
         x, y, success = _collect(cfg, policy, round_, teams)
         inputs, targets = np.concatenate([inputs, x]), np.concatenate([targets, y])

@@ -378,10 +378,12 @@ def test_missing_and_corrupt_model_files_get_clear_errors(tmp_path):
         ModelLoadError, match="cannot read model metadata .*broken.json"
     ):
         LearnedController(task, corrupt)
+    from agents.presets import pretrained_path
+
     with pytest.raises(
-        ModelLoadError, match="no pretrained ppo model for scenario 'crowd30'"
+        ModelLoadError, match="no pretrained ppo model for scenario 'my_task'"
     ):
-        ppo(formation_env.vector_env(1, scenario="crowd30"))
+        pretrained_path("my_task", "ppo")
 
 
 # ------------------------------------------------------------------- shipped models
