@@ -38,23 +38,24 @@ class StandInBase(BatchController):
         return np.clip(error / self.task.d, -1.0, 1.0).astype(np.float32)
 
 
+TINY = dict(
+    total_timesteps=512,
+    num_teams=4,
+    n_steps=32,
+    batch_size=128,
+    n_epochs=1,
+    eval_every=256,
+    eval_episodes=2,
+    final_episodes=2,
+    checkpoint_every=256,
+    env_kwargs={"max_cycles": 40},
+)
+"""Settings of a training run of a few hundred robot-steps."""
+
+
 def tiny_config(tmp_path, **overrides) -> TrainConfig:
     """A training run of a few hundred robot-steps."""
-    kwargs = dict(
-        total_timesteps=512,
-        num_teams=4,
-        n_steps=32,
-        batch_size=128,
-        n_epochs=1,
-        eval_every=256,
-        eval_episodes=2,
-        final_episodes=2,
-        checkpoint_every=256,
-        progress_bar=False,
-        tensorboard=False,
-        out=str(tmp_path),
-        env_kwargs={"max_cycles": 40},
-    )
+    kwargs = dict(TINY, progress_bar=False, tensorboard=False, out=str(tmp_path))
     kwargs.update(overrides)
     return make_config(
         kwargs.pop("scenario", "pair"), kwargs.pop("algo", "ppo"), **kwargs
@@ -582,18 +583,7 @@ def test_a_mix_model_records_each_scenarios_task_family(tmp_path):
 def test_curriculum_runs_stages_in_order_and_continues(tmp_path, monkeypatch):
     from agents import curriculum as cur
 
-    tiny = dict(
-        total_timesteps=256,
-        num_teams=4,
-        n_steps=32,
-        batch_size=128,
-        n_epochs=1,
-        eval_every=256,
-        eval_episodes=2,
-        final_episodes=2,
-        checkpoint_every=256,
-        env_kwargs={"max_cycles": 40},
-    )
+    tiny = dict(TINY, total_timesteps=256)
     stages = (
         cur.Stage(
             "first",
