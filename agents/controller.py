@@ -540,9 +540,17 @@ class LearnedController(BatchController):
         Args:
             observations: ``(num_envs, n, obs_dim)`` as the env returns them.
         """
+        return self.act_input(*self.policy_input(observations))
+
+    def act_input(self, obs: np.ndarray, base: np.ndarray | None) -> np.ndarray:
+        """Deterministic actions from :meth:`policy_input`'s output.
+
+        Args:
+            obs: ``(num_envs, n, dim)`` policy input.
+            base: ``(num_envs, n, 2)`` base actions (residual models), else ``None``.
+        """
         import torch
 
-        obs, base = self.policy_input(observations)
         n = self.task.n_agents
         flat = obs.reshape(-1, obs.shape[-1])
         policy = self.model.policy

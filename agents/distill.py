@@ -65,17 +65,14 @@ class _Recorder:
     Args:
         env: the rollout's ``vector_env`` (finished environments are not recorded).
         teacher: the teacher controller.
-        student: ``f(inputs) -> actions`` of the policy, or ``None`` (teacher acts).
-        to_input: ``f(observations) -> policy inputs``.
+        student: the policy being fitted, as a
+            :class:`agents.controller.LearnedController` (the acting pipeline: its
+            input, its clipped deterministic action).
+        acts: the student acts (else the teacher does).
     """
 
-    def __init__(self, env: Any, teacher: Any, student: Any, to_input: Any) -> None:
-        self.env, self.teacher, self.student, self.to_input = (
-            env,
-            teacher,
-            student,
-            to_input,
-        )
+    def __init__(self, env: Any, teacher: Any, student: Any, acts: bool) -> None:
+        self.env, self.teacher, self.student, self.acts = env, teacher, student, acts
         self.inputs: list[np.ndarray] = []
         self.targets: list[np.ndarray] = []
         self._calls = 0
@@ -83,54 +80,32 @@ class _Recorder:
     def act_batch(self, observations: np.ndarray) -> np.ndarray:
         """Teacher's labels recorded; the student's (or teacher's) actions returned."""
         target = np.asarray(self.teacher.act_batch(observations), np.float32)
-        inputs = self.to_input(observations)
+        inputs, base = self.student.policy_input(observations)
         if self._calls % STRIDE == 0:
             live = ~np.asarray(self.env.done, bool)
             self.inputs.append(inputs[live].reshape(-1, inputs.shape[-1]))
             self.targets.append(target[live].reshape(-1, 2))
         self._calls += 1
-        if self.student is None:
-            return target
-        return self.student(inputs)
+        return self.student.act_input(inputs, base) if self.acts else target
 
 
-def _student(policy: Any) -> Any:
-    import torch
-
-    def act(inputs: np.ndarray) -> np.ndarray:
-        flat = torch.as_tensor(inputs.reshape(-1, inputs.shape[-1]))
-        with torch.no_grad():
-            out = policy._predict(flat, deterministic=True).numpy()
-        return np.clip(out, -1.0, 1.0).reshape(inputs.shape[:-1] + (2,))
-
-    return act
-
-
-def _input_fn(cfg: Any, layout: Any) -> Any:
-    """The plain policy's input from the env's full observations (as the VecEnv)."""
-    from formation_env.neighbours import knn_observation
-
-    if cfg.k_neighbours is None:
-        return lambda obs: np.asarray(obs, np.float32)
-    return lambda obs: knn_observation(
-        layout, obs, cfg.k_neighbours, cfg.obstacle_slots
-    )
-
-
-def _collect(cfg: Any, policy: Any, round_: int, teams: list[tuple[str, int]]) -> Any:
+def _collect(
+    cfg: Any,
+    model: Any,
+    meta: dict[str, Any],
+    round_: int,
+    teams: list[tuple[str, int]],
+) -> Any:
     """One round over every scenario: samples and the success rate per scenario."""
     import formation_env
+    from agents.controller import LearnedController
     from formation_env.rollout import rollout
 
     inputs, targets, success = [], [], {}
     for index, (name, count) in enumerate(teams):
         env = formation_env.vector_env(count, scenario=name, autoreset=False)
-        recorder = _Recorder(
-            env,
-            _teacher(cfg.distill_from, env),
-            None if round_ == 0 else _student(policy),
-            _input_fn(cfg, env.task.layout),
-        )
+        student = LearnedController(env, model, meta, check_task=False)
+        recorder = _Recorder(env, _teacher(cfg.distill_from, env), student, round_ > 0)
         seed = DISTILL_SEED_BASE + 100_000 * round_ + 1_000 * index + 10 * cfg.seed
         episodes = rollout(recorder, env, seed=seed)
         success[name] = float(np.mean([bool(e.metrics["success"]) for e in episodes]))
@@ -184,12 +159,16 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
         rounds) success rate per scenario on the rollouts.
     """
     from agents.suite import MIX, parse_scenarios
+    from agents.suite import scenario_task as get_task_of
 
     teams = (
         parse_scenarios(cfg.scenarios)
         if cfg.scenario == MIX
         else [(cfg.scenario, cfg.num_teams)]
     )
+    from agents.train import _metadata
+
+    meta = _metadata(cfg, get_task_of(teams[0][0]), {})
     policy = model.policy
     policy.set_training_mode(True)
     inputs = np.empty((0, policy.observation_space.shape[0]), np.float32)
@@ -201,7 +180,7 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
         # The file may be replaced later (a newer shipped model): keep which it was.
         record["teacher_sha256"] = sha256_file(cfg.distill_from)
     for round_ in range(cfg.distill_rounds + 1):
-        x, y, success = _collect(cfg, policy, round_, teams)
+        x, y, success = _collect(cfg, model, meta, round_, teams)
         inputs, targets = np.concatenate([inputs, x]), np.concatenate([targets, y])
         mse = _fit(policy, inputs, targets, cfg.seed + round_)
         record["rounds"].append(

@@ -24,6 +24,7 @@ __all__ = [
     "parse_scenarios",
     "make_env",
     "evaluate_suite",
+    "scenario_task",
 ]
 
 MIX = "mix"
@@ -66,13 +67,18 @@ def parse_scenarios(entries: list[str]) -> list[tuple[str, int]]:
     return out
 
 
-def _part_kwargs(name: str, env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """Training kwargs of one part: the episode's length in seconds kept at ``dt``."""
+def scenario_task(name: str) -> Any:
+    """The ``TaskInfo`` of a scenario at its defaults (what evaluations run)."""
     import formation_env
 
+    return formation_env.vector_env(1, scenario=name).task
+
+
+def _part_kwargs(name: str, env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Training kwargs of one part: the episode's length in seconds kept at ``dt``."""
     kwargs = dict(env_kwargs)
     if "max_cycles" not in kwargs:
-        default = formation_env.vector_env(1, scenario=name).task.max_cycles
+        default = scenario_task(name).max_cycles
         dt = float(kwargs.get("dt", _DEFAULT_DT))
         kwargs["max_cycles"] = max(1, int(round(default * _DEFAULT_DT / dt)))
     return kwargs
@@ -88,12 +94,11 @@ def make_env(cfg: Any, base_factory: Callable[[Any], Any] | None) -> Any:
     Returns:
         A :class:`~agents.vec_env.MixedFormationVecEnv`.
     """
-    import formation_env
     from agents.vec_env import FormationVecEnv, MixedFormationVecEnv
 
     parts = []
     for name, teams in parse_scenarios(cfg.scenarios):
-        task = formation_env.vector_env(1, scenario=name).task
+        task = scenario_task(name)
         parts.append(
             FormationVecEnv(
                 teams,

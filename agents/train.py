@@ -497,6 +497,8 @@ def _task_fields(cfg: TrainConfig, task: Any) -> dict[str, Any]:
             "obs_dim": task.obs_dim,
             "task": task_record(task),
         }
+    from agents.suite import scenario_task
+
     families = {
         name: {key: task_record(scenario_task(name))[key] for key in FAMILY_KEYS}
         for name in cfg.scenario_names
@@ -517,13 +519,6 @@ def _task_fields(cfg: TrainConfig, task: Any) -> dict[str, Any]:
         },
         "tasks": families,
     }
-
-
-def scenario_task(name: str) -> Any:
-    """The ``TaskInfo`` of a scenario at its defaults (what evaluations run)."""
-    import formation_env
-
-    return formation_env.vector_env(1, scenario=name).task
 
 
 def _base_params(base: Any) -> dict[str, Any]:
@@ -953,13 +948,12 @@ def train(cfg: TrainConfig) -> RunResult:
     """
     import torch
 
-    import formation_env
     from agents.residual import make_base
-    from agents.suite import MIX, make_env
+    from agents.suite import MIX, make_env, scenario_task
     from agents.vec_env import FormationVecEnv
 
     torch.set_num_threads(cfg.torch_threads)
-    task = formation_env.vector_env(1, scenario=cfg.scenario_names[0]).task
+    task = scenario_task(cfg.scenario_names[0])
     residual = cfg.algo == "residual_ppo"
     if cfg.scenario == MIX:
         env = make_env(cfg, make_base if residual else None)

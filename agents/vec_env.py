@@ -43,6 +43,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 import formation_env
 from agents.residual import BASE_DIM, augment, compose
 from formation_env.neighbours import from_full, knn_layout
+from formation_env.obstacles import OBSERVED_OBSTACLES
 from formation_env.policy import BatchController
 
 __all__ = ["FormationVecEnv", "MixedFormationVecEnv", "TEAM_METRICS"]
@@ -93,6 +94,13 @@ class FormationVecEnv(VecEnv):
         self.extra = BASE_DIM if base is not None else 0
         self.k_neighbours = None if k_neighbours is None else int(k_neighbours)
         self.scenario = env_kwargs.get("scenario")
+        if obstacle_slots not in (0, OBSERVED_OBSTACLES) or isinstance(
+            obstacle_slots, bool
+        ):
+            raise ValueError(
+                f"obstacle_slots must be 0 or {OBSERVED_OBSTACLES} (the obstacles "
+                f"every env observes), got {obstacle_slots!r}"
+            )
         self.obstacle_slots = int(obstacle_slots)
         if self.obstacle_slots and self.k_neighbours is None:
             raise ValueError(

@@ -117,6 +117,21 @@ def physical_eta(params: KhatibParams, d: float, eta: float | None = None) -> fl
     return float(eta * (params.k / REFERENCE_K) * (d / REFERENCE_D) ** p)
 
 
+def _scale(
+    variant: str, eta: float, bracket: np.ndarray, denominator: np.ndarray
+) -> np.ndarray:
+    """Repulsion magnitude over distance: the true gradient of eq. (6) or eq. (8).
+
+    ``bracket`` is ``1 / r^2 - 1 / d^2``; ``denominator`` the power of the distance
+    that turns the magnitude into a factor of the separation vector.
+    """
+    if variant == "gradient":
+        return 4.0 * eta * bracket / denominator
+    if variant == "printed":
+        return eta * bracket * bracket / denominator
+    raise ValueError(f"variant must be 'gradient' or 'printed', got {variant!r}")
+
+
 def khatib_repulsion(
     relative_positions: ArrayLike,
     desired_relative_positions: ArrayLike,
@@ -137,13 +152,7 @@ def khatib_repulsion(
         ``(..., 2)`` [m/s] the repulsive velocity.
     """
     e, r2 = separations(relative_positions, desired_relative_positions, d)
-    bracket = 1.0 / r2 - 1.0 / (d * d)
-    if variant == "gradient":
-        scale = 4.0 * eta * bracket / (r2 * r2)
-    elif variant == "printed":
-        scale = eta * bracket * bracket / (r2 * r2)
-    else:
-        raise ValueError(f"variant must be 'gradient' or 'printed', got {variant!r}")
+    scale = _scale(variant, eta, 1.0 / r2 - 1.0 / (d * d), r2 * r2)
     # Eq. (6) is defined piecewise with psi = 0 for r > d; r = d is the C^1 seam.
     scale = np.where(r2 <= d * d, scale, 0.0)
     return np.einsum("...m,...mk->...k", scale, e)
@@ -173,11 +182,7 @@ def khatib_obstacle_repulsion(
     s = np.sqrt(s2)
     # Inside a disc (after a contact) the edge distance is floored: push out hard.
     rho = np.maximum(s - obs[..., 2], COINCIDENT_FRACTION * margin)
-    bracket = 1.0 / (rho * rho) - 1.0 / (margin * margin)
-    if variant == "gradient":
-        scale = 4.0 * eta * bracket / rho**3
-    else:
-        scale = eta * bracket * bracket / rho**3
+    scale = _scale(variant, eta, 1.0 / (rho * rho) - 1.0 / (margin * margin), rho**3)
     scale = np.where((rho <= margin) & (np.asarray(obstacle_mask) != 0), scale, 0.0)
     return np.einsum("...m,...mk->...k", scale / s, e)
 

@@ -84,6 +84,12 @@ def knn_layout(k: int, n_agents: int = 2, obstacles: int = 0) -> ObsLayout:
         obstacles: obstacle slots after the neighbour slots (0: none), as an env with
             obstacles and ``observation="k_nearest"`` lays them out.
     """
+    if isinstance(obstacles, bool) or not isinstance(obstacles, (int, np.integer)):
+        raise ValueError(f"obstacles must be an integer >= 0, got {obstacles!r}")
+    if obstacles < 0:
+        raise ValueError(
+            f"obstacles must be >= 0 (0: no obstacle slots), got {obstacles!r}"
+        )
     fields = knn_fields(k) | (obstacle_fields(obstacles) if obstacles else {})
     return ObsLayout(n_agents, tuple(fields.items()), with_others=False)
 

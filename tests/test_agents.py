@@ -537,11 +537,16 @@ def test_init_from_a_model_without_obstacle_slots_acts_the_same(tmp_path):
         )
     with pytest.raises(ValueError, match="needs --k-neighbours"):
         tiny_config(tmp_path, obstacle_slots=4)
+    with pytest.raises(ValueError, match="obstacle_slots must be 0 or 4"):
+        FormationVecEnv(2, k_neighbours=3, obstacle_slots=3, scenario="pair")
+    with pytest.raises(ValueError, match="needs k_neighbours"):
+        FormationVecEnv(2, obstacle_slots=4, scenario="pair")
 
 
 def test_distill_fits_a_plain_policy_to_its_teacher(tmp_path):
     """DAgger from the vector field on the pair: the student copies the teacher."""
-    from agents.distill import _input_fn, _Recorder, _student
+    from agents.controller import LearnedController
+    from agents.distill import _Recorder
     from agents.train import build_model
 
     cfg = tiny_config(tmp_path, distill_from="vector_field", distill_rounds=1)
@@ -556,14 +561,20 @@ def test_distill_fits_a_plain_policy_to_its_teacher(tmp_path):
     probe = formation_env.vector_env(4, scenario="pair", autoreset=False)
     obs, _ = probe.reset(seed=123)
     teacher = formation_env.policy.load_controller("vector_field", probe)
-    to_input = _input_fn(cfg, probe.task.layout)
     target = teacher.act_batch(obs)
-    before = np.mean((_student(fresh.policy)(to_input(obs)) - target) ** 2)
-    after = np.mean((_student(result.model.policy)(to_input(obs)) - target) ** 2)
-    assert after < 0.5 * before
-    assert isinstance(
-        _Recorder(probe, teacher, None, to_input).act_batch(obs), np.ndarray
+    student = LearnedController(probe, fresh, result.metadata)
+    before = np.mean((student.act_batch(obs) - target) ** 2)
+    after = np.mean(
+        (
+            LearnedController(probe, result.model, result.metadata).act_batch(obs)
+            - target
+        )
+        ** 2
     )
+    assert after < 0.5 * before
+    recorded = _Recorder(probe, teacher, student, acts=False).act_batch(obs)
+    assert isinstance(recorded, np.ndarray)
+    np.testing.assert_array_equal(recorded, target)
     with pytest.raises(ValueError, match="needs --algo ppo"):
         tiny_config(tmp_path, algo="residual_ppo", distill_from="vector_field")
 

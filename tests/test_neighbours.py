@@ -160,3 +160,9 @@ def test_obstacle_slots_pad_tasks_without_obstacles_and_drop_on_request():
     k_obs, _ = knn.reset(seed=0)
     with pytest.raises(ValueError, match="k_neighbours=3"):
         knn_observation(knn.task.layout, k_obs, 3)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "4"])
+def test_obstacle_slot_counts_are_checked(bad):
+    with pytest.raises(ValueError, match="obstacles must be"):
+        knn_layout(3, obstacles=bad)
