@@ -9,7 +9,6 @@ completes to exactly the result of an uninterrupted run.
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import time
@@ -66,41 +65,19 @@ def default_controllers() -> list[str]:
 def check_target(target: str) -> None:
     """Check that a controller can be found, without building it.
 
+    The lookup is :func:`formation_env.policy.resolve`, the one the runner builds with.
+
     Raises:
         ControllerUnavailable: an installed name whose entry point fails to load
             (for example ``ppo`` without the ``agents`` package).
         ValueError: an unknown name, or a ``module:attr`` that cannot be imported.
     """
-    installed = available_controllers()
-    if target in installed:
-        try:
-            installed[target].load()
-        except Exception as error:  # noqa: BLE001 - any load failure means "not available"
-            raise ControllerUnavailable(
-                f"entry point {installed[target].value!r} failed to load "
-                f"({type(error).__name__}: {error})"
-            ) from error
-        return
-    module_name, colon, attr = target.partition(":")
-    if not colon:
-        import difflib
+    from formation_env.policy import EntryPointError, resolve
 
-        close = difflib.get_close_matches(target, installed, n=1)
-        hint = f" Did you mean {close[0]!r}?" if close else ""
-        raise ValueError(
-            f"unknown controller {target!r}.{hint} Installed: {sorted(installed)}; "
-            f"or give 'module:Class' for your own"
-        )
     try:
-        module = importlib.import_module(module_name)
-    except ImportError as error:
-        raise ValueError(
-            f"cannot import {module_name!r} for controller {target!r}: {error}"
-        ) from error
-    if not hasattr(module, attr):
-        raise ValueError(
-            f"module {module_name!r} has no attribute {attr!r} (controller {target!r})"
-        )
+        resolve(target, load=False, controllers=available_controllers())
+    except EntryPointError as error:
+        raise ControllerUnavailable(str(error)) from error
 
 
 def _json_safe(value: Any) -> Any:
@@ -136,7 +113,7 @@ class _Row:
     error: str | None = None
     privileged: bool | None = None
     params: dict | None = None
-    model: dict[str, Any] | None = None
+    models: list[dict[str, str]] = field(default_factory=list)
 
 
 @dataclass
@@ -236,20 +213,43 @@ class _Writer:
 
 
 # ------------------------------------------------------------------ resume checks
+def _config_problem(recorded: Any) -> str | None:
+    """Why a parsed ``config.json`` is not one the benchmark wrote, or ``None``."""
+    if not isinstance(recorded, dict):
+        return "not a configuration object"
+    controllers = recorded.get("controllers", [])
+    if not isinstance(controllers, list):
+        return "its controllers are not a list"
+    for entry in controllers:
+        if not (
+            isinstance(entry, dict)
+            and isinstance(entry.get("label"), str)
+            and isinstance(entry.get("target"), str)
+            and isinstance(entry.get("params"), dict)
+        ):
+            return f"controller entry {str(entry)[:80]} lacks a label, target or params"
+    models = recorded.get("models", {})
+    if not isinstance(models, dict) or not all(
+        isinstance(row, dict) and all(isinstance(v, list) for v in row.values())
+        for row in models.values()
+    ):
+        return "its models are not {label: {scenario: [files]}}"
+    return None
+
+
 def _read_config(layout: Layout) -> dict[str, Any] | None:
     if not layout.config.exists():
         return None
     try:
-        recorded = json.loads(layout.config.read_text(encoding="utf-8"))
-        if not isinstance(recorded, dict) or not isinstance(
-            recorded.get("controllers", []), list
-        ):
-            raise ValueError("not a configuration object")
-    except (ValueError, UnicodeDecodeError) as error:
+        recorded = json.loads(layout.config.read_bytes())
+        problem = _config_problem(recorded)
+    except (OSError, ValueError, RecursionError) as error:
+        problem = f"{type(error).__name__}: {error}"
+    if problem is not None:
         raise ValueError(
-            f"--resume: {layout.config} is unreadable ({error}); restore it, or "
+            f"--resume: {layout.config} is unreadable ({problem}); restore it, or "
             f"delete it to have each record checked by its own seed and config_id"
-        ) from None
+        )
     return recorded
 
 
@@ -262,18 +262,44 @@ def _check_settings(recorded: dict[str, Any], config: BenchConfig, out: Path) ->
             f"{config.resume_key()}; resume with the same --seed/--env/--batch-size or "
             f"pick another --out"
         )
-    old_controllers = {c.get("label"): c for c in recorded.get("controllers", [])}
+    old_controllers = {c["label"]: c for c in recorded.get("controllers", [])}
     for spec in config.controllers:
         before = old_controllers.get(spec.label)
-        if before is not None and (before.get("target"), before.get("params")) != (
+        if before is not None and (before["target"], before["params"]) != (
             spec.target,
             json.loads(json.dumps(spec.params)),
         ):
             raise ValueError(
-                f"--resume: controller {spec.label!r} was run as {before.get('target')} "
-                f"with {before.get('params')}, now {spec.target} with {spec.params}; "
+                f"--resume: controller {spec.label!r} was run as {before['target']} "
+                f"with {before['params']}, now {spec.target} with {spec.params}; "
                 f"give it another label (LABEL=TARGET) or pick another --out"
             )
+
+
+def _check_models(
+    recorded: dict[str, Any] | None, rows: Mapping[tuple[str, str], _Row], out: Path
+) -> None:
+    """Every model file must be the one the recorded run loaded (same SHA-256).
+
+    Raises:
+        ValueError: naming the first file whose hash changed, and the fix.
+    """
+    models = (recorded or {}).get("models", {})
+    for (label, scenario), row in rows.items():
+        before = models.get(label, {}).get(scenario)
+        if before is None or row.status != "ok" or before == row.models:
+            continue
+        old = {m.get("path"): m.get("sha256") for m in before if isinstance(m, dict)}
+        new = {m["path"]: m["sha256"] for m in row.models}
+        changed = [p for p in sorted(set(old) | set(new)) if old.get(p) != new.get(p)]
+        path = changed[0] if changed else "?"
+        raise ValueError(
+            f"--resume: the model file {path} of controller {label!r} on {scenario} "
+            f"is not the one its episodes in {out} were run with (sha256 "
+            f"{old.get(path)} then, {new.get(path)} now); pass --overwrite to start "
+            f"over, give the new model another label (LABEL=TARGET), or pick another "
+            f"--out"
+        )
 
 
 def _record_problem(
@@ -281,8 +307,13 @@ def _record_problem(
     config: BenchConfig,
     specs: Mapping[str, Mapping[str, Any]],
     has_config: bool,
+    models: Mapping[tuple[str, str], list[str]],
 ) -> str | None:
-    """Why a record does not belong to these settings, or ``None`` if it does."""
+    """Why a record does not belong to these settings, or ``None`` if it does.
+
+    ``models`` holds the SHA-256 of each model file per ``(label, scenario)``: part of
+    the ``config_id``, so a record made with another model file never passes.
+    """
     episode, label = record["episode"], record["controller"]
     if record.get("seed") != config.seed + episode:
         return (
@@ -298,19 +329,42 @@ def _record_problem(
         if has_config:
             return None  # written before records carried their settings
         return "carries no config_id, and config.json is missing to vouch for it"
-    expected = settings_id(config.resume_key(), spec, record["scenario"])
+    row_models = models.get((label, record["scenario"]), [])
+    expected = settings_id(config.resume_key(), spec, record["scenario"], row_models)
     if found != expected:
         return (
             f"was made with other settings (config_id {found}, these settings give "
-            f"{expected}: another --env, --param or --batch-size)"
+            f"{expected}: another --env, --param, --batch-size or model file)"
         )
     return None
 
 
+def _model_hashes(
+    recorded: dict | None, rows: Mapping[tuple[str, str], _Row]
+) -> dict[tuple[str, str], list[str]]:
+    """SHA-256 of the model files of each row: this run's, else the recorded run's."""
+    hashes: dict[tuple[str, str], list[str]] = {}
+    for label, by_scenario in (recorded or {}).get("models", {}).items():
+        for scenario, files in by_scenario.items():
+            hashes[(label, scenario)] = [
+                f["sha256"]
+                for f in files
+                if isinstance(f, dict) and isinstance(f.get("sha256"), str)
+            ]
+    for key, row in rows.items():
+        if row.status == "ok":
+            hashes[key] = [m["sha256"] for m in row.models]
+    return hashes
+
+
 def _check_records(
-    log: EpisodeLog, config: BenchConfig, recorded: dict | None, layout: Layout
+    log: EpisodeLog,
+    config: BenchConfig,
+    recorded: dict | None,
+    layout: Layout,
+    rows: Mapping[tuple[str, str], _Row],
 ) -> None:
-    """Every record must come from these settings, seeds included.
+    """Every record must come from these settings, seeds and model files included.
 
     Raises:
         ValueError: the first record that does not, naming its line; the folder is
@@ -318,11 +372,11 @@ def _check_records(
     """
     specs: dict[str, Mapping[str, Any]] = {}
     for entry in (recorded or {}).get("controllers", []):
-        if isinstance(entry, dict) and "label" in entry:
-            specs[entry["label"]] = entry
+        specs[entry["label"]] = entry
     specs.update({spec.label: asdict(spec) for spec in config.controllers})
+    models = _model_hashes(recorded, rows)
     for record, line in zip(log.records, log.lines, strict=True):
-        problem = _record_problem(record, config, specs, recorded is not None)
+        problem = _record_problem(record, config, specs, recorded is not None, models)
         if problem is not None:
             raise ValueError(
                 f"--resume: {layout.episodes} line {line} ({record['controller']} on "
@@ -332,13 +386,24 @@ def _check_records(
             )
 
 
-def _merged_config(config: BenchConfig, recorded: dict | None) -> dict[str, Any]:
+def _merged_config(
+    config: BenchConfig, recorded: dict | None, rows: Mapping[tuple[str, str], _Row]
+) -> dict[str, Any]:
     """What ``config.json`` says after this run: every controller with episodes.
 
     Controllers and scenarios of earlier runs into the folder stay listed, so a
-    later ``--resume`` still checks their records.
+    later ``--resume`` still checks their records; so do the model files of every
+    row (``models``: label, scenario, then ``[{"path", "sha256"}]``).
     """
     merged = config.to_json()
+    models = {
+        label: dict(by_scenario)
+        for label, by_scenario in (recorded or {}).get("models", {}).items()
+    }
+    for (label, scenario), row in rows.items():
+        if row.status == "ok" and row.models:
+            models.setdefault(label, {})[scenario] = row.models
+    merged["models"] = models
     if not recorded:
         return merged
     labels = {spec.label for spec in config.controllers}
@@ -378,15 +443,25 @@ def _env_tasks(config: BenchConfig) -> dict[str, Any]:
     return tasks
 
 
-def _model_file(controller: Any, params: Mapping[str, Any] | None) -> Path | None:
-    """The model file a learned controller loaded, if it says so."""
+def _model_files(controller: Any, params: Mapping[str, Any] | None) -> list[Path]:
+    """Every model file a learned controller loaded, if it says so.
+
+    A controller names them in ``model_files``; else its model is ``model_path`` or
+    ``params["model"]``, and the metadata beside it (``model.json`` for
+    ``model.zip``, which a learned controller reads too) counts when it exists.
+    """
+    declared = getattr(controller, "model_files", None)
+    if isinstance(declared, (list, tuple)):
+        return [Path(p) for p in declared if Path(p).is_file()]
     for candidate in (
         getattr(controller, "model_path", None),
         (params or {}).get("model"),
     ):
         if isinstance(candidate, (str, os.PathLike)) and Path(candidate).is_file():
-            return Path(candidate)
-    return None
+            model = Path(candidate)
+            metadata = model.with_suffix(".json")
+            return [model] + ([metadata] if metadata.is_file() else [])
+    return []
 
 
 def _probe(config: BenchConfig) -> dict[tuple[str, str], _Row]:
@@ -419,13 +494,12 @@ def _probe(config: BenchConfig) -> dict[tuple[str, str], _Row]:
                 status = "unavailable" if _means_unavailable(error) else "failed"
                 row.status, row.error = status, f"{type(error).__name__}: {error}"
                 continue
-            path = _model_file(controller, row.params)
-            if path is not None:
+            for path in _model_files(controller, row.params):
                 from formation_env.bench.provenance import sha256_file
 
                 key = path.resolve()
                 hashes.setdefault(key, sha256_file(key))
-                row.model = {"path": str(path), "sha256": hashes[key]}
+                row.models.append({"path": str(path), "sha256": hashes[key]})
     return rows
 
 
@@ -460,7 +534,7 @@ def _plan(config: BenchConfig, rows: dict, done: set, layout: Layout) -> list[Ch
                     e
                     for e in episodes
                     if e < config.trace_episodes
-                    and not layout.trace(spec.label, scenario, e).exists()
+                    and not layout.trace_complete(layout.trace(spec.label, scenario, e))
                 )
                 if not missing and not traced:
                     continue
@@ -477,7 +551,9 @@ def _plan(config: BenchConfig, rows: dict, done: set, layout: Layout) -> list[Ch
                         count,
                         missing,
                         traced,
-                        config.row_id(spec.label, scenario),
+                        config.row_id(
+                            spec.label, scenario, [m["sha256"] for m in row.models]
+                        ),
                     )
                 )
     # Longest work first keeps the workers busy until the end.
@@ -591,9 +667,9 @@ def _run_info(
     from formation_env.bench.provenance import machine, provenance
 
     models = [
-        {"controller": label, "scenario": scenario, **row.model}
+        {"controller": label, "scenario": scenario, **model}
         for (label, scenario), row in rows.items()
-        if row.model is not None
+        for model in row.models
     ]
     return {
         **settings,
