@@ -526,7 +526,7 @@ def test_labels_that_differ_only_in_odd_characters_keep_separate_traces(tmp_path
 
 def test_half_written_files_of_a_killed_run_are_cleared_on_resume(tmp_path):
     run(config(), tmp_path)
-    litter = [tmp_path / ".summary.json.123.abcd.tmp", tmp_path / "traces" / "p__pair__0000.npz.part"]  # fmt: skip
+    litter = [tmp_path / ".summary.json.123.abcd.tmp", tmp_path / "traces" / ".p__pair__0000.npz.123.abcd.tmp"]  # fmt: skip
     for path in litter:
         path.write_bytes(b"half")
     run(config(), tmp_path, resume=True)

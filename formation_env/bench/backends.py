@@ -5,9 +5,12 @@ and hands every message to the same ``handle`` callback in this process, which a
 writes the output files. Chunks are the same whatever the backend, so results are too;
 only the order in which episodes arrive (and the timing fields) differ.
 
-* ``serial``: one process; messages are handled as they happen.
-* ``local`` with ``workers > 1``: spawned worker processes; they stream messages
-  through a queue, so each episode is written the moment it finishes. Workers end
+* ``local``: spawned worker processes, even for one worker: a controller that kills
+  its process (a segfault in native code, ``os._exit``) fails its row only. Workers
+  stream messages through a queue, so each episode is written the moment it
+  finishes. Metrics registered in this process
+  (:func:`formation_env.metrics.register_metric`) are registered in every worker
+  too, so the worker count never changes the records. Workers end
   with their parent, even a parent killed with SIGKILL: on Linux the kernel sends
   them SIGKILL (``PR_SET_PDEATHSIG``); elsewhere they notice at their next message
   or within a second when idle.
@@ -29,7 +32,7 @@ from typing import Any
 
 from formation_env.bench.runner import Chunk, Message, run_chunk
 
-__all__ = ["run_serial", "run_processes", "run_ray", "BACKENDS"]
+__all__ = ["run_processes", "run_ray", "BACKENDS"]
 
 BACKENDS = ("local", "ray")
 
@@ -55,12 +58,6 @@ def _single_threaded_children() -> Iterator[None]:
                 os.environ[key] = value
 
 
-def run_serial(chunks: Sequence[Chunk], handle: Handler) -> None:
-    """Run the chunks one after the other in this process."""
-    for chunk in chunks:
-        run_chunk(chunk, handle)
-
-
 _PR_SET_PDEATHSIG = 1
 """``prctl`` option of Linux: a signal sent to this process when its parent dies."""
 _ORPHAN_EXIT = 70
@@ -84,8 +81,59 @@ def _exit_if_orphaned(parent_pid: int) -> None:
         os._exit(_ORPHAN_EXIT)
 
 
-def _worker_main(tasks: Any, messages: Any, parent_pid: int) -> None:
+def _user_metrics() -> bytes | None:
+    """The metrics registered in this process, pickled for the workers (or None)."""
+    from formation_env.metrics import user_metrics
+
+    metrics = user_metrics()
+    if not metrics:
+        return None
+    # cloudpickle (a dependency of gymnasium) also carries a lambda defined in a
+    # script or a test, which the standard pickle cannot.
+    import cloudpickle
+
+    try:
+        return cloudpickle.dumps(metrics)
+    except Exception as error:  # noqa: BLE001 - any pickling failure is reported
+        raise ValueError(
+            f"the registered metrics {[m.name for m in metrics]} cannot be sent to "
+            f"the worker processes ({type(error).__name__}: {error}); define their "
+            f"step functions in an importable module"
+        ) from error
+
+
+def _register(metrics: bytes | None) -> None:
+    """Register in this worker the metrics of the parent that it lacks."""
+    if metrics is None:
+        return
+    import pickle
+
+    from formation_env.metrics import episode_metrics, register_metric
+
+    known = {metric.name: metric for metric in episode_metrics()}
+    for metric in pickle.loads(metrics):
+        if metric.name not in known:
+            register_metric(metric)
+        elif known[metric.name].step is None:  # a built-in the parent replaced
+            register_metric(metric, replace=True)
+
+
+def _died(exitcode: int | None) -> str:
+    """Why a worker process ended, in words."""
+    if exitcode is not None and exitcode < 0:
+        try:
+            name = signal.Signals(-exitcode).name
+        except ValueError:
+            name = "an unknown signal"
+        return f"worker process died (killed by signal {-exitcode}, {name})"
+    return f"worker process died (exit code {exitcode})"
+
+
+def _worker_main(
+    tasks: Any, messages: Any, parent_pid: int, metrics: bytes | None = None
+) -> None:
     _die_with_parent(parent_pid)
+    _register(metrics)
     # Ctrl-C reaches the whole process group; the parent alone decides what happens
     # (it stops the workers), so a worker never dies half-way through a message.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -111,7 +159,7 @@ def run_processes(chunks: Sequence[Chunk], handle: Handler, workers: int) -> Non
     The parent hands each worker one chunk at a time and workers stream their
     messages back. A worker that dies (a crash in native code, out of memory,
     killed) is replaced; its chunk runs once more on a fresh worker and, if that
-    dies too, is reported as failed.
+    dies too, is reported as failed: the other chunks go on.
 
     Raises:
         KeyboardInterrupt: passed on after the workers are stopped; episodes written
@@ -121,6 +169,7 @@ def run_processes(chunks: Sequence[Chunk], handle: Handler, workers: int) -> Non
 
     if not chunks:
         return
+    metrics = _user_metrics()
     context = multiprocessing.get_context("spawn")
     messages = context.Queue()
     queue = list(reversed(chunks))  # pop() takes the next one
@@ -138,7 +187,7 @@ def run_processes(chunks: Sequence[Chunk], handle: Handler, workers: int) -> Non
         with _single_threaded_children():
             slot["process"] = context.Process(
                 target=_worker_main,
-                args=(slot["tasks"], messages, os.getpid()),
+                args=(slot["tasks"], messages, os.getpid(), metrics),
                 daemon=True,
             )
             slot["process"].start()
@@ -158,7 +207,7 @@ def run_processes(chunks: Sequence[Chunk], handle: Handler, workers: int) -> Non
                         continue
                     if chunk.chunk_id in retried:
                         unfinished.discard(chunk.chunk_id)
-                        reason = f"worker process died (exit code {process.exitcode})"
+                        reason = _died(process.exitcode)
                         handle(("error", (chunk.chunk_id, reason)))
                     else:
                         retried.add(chunk.chunk_id)

@@ -586,67 +586,127 @@ def _os_error(root: Path, error: OSError) -> ValueError:
     )
 
 
-def _open_folder(layout: Layout) -> None:
-    root = layout.root
-    if root.exists() and not root.is_dir():
+def _listing(layout: Layout) -> str:
+    entries = layout.foreign_entries()
+    names = ", ".join(p.name for p in entries[:3])
+    return names + (f" and {len(entries) - 3} more" if len(entries) > 3 else "")
+
+
+def _judge(layout: Layout, resume: bool, overwrite: bool) -> str:
+    """Decide whether this run may use the folder, changing nothing in it.
+
+    Returns:
+        :meth:`Layout.kind`: ``"missing"``, ``"empty"``, ``"marked"`` or (with
+        ``resume``) ``"legacy"``, a results folder of a formation-bench from before
+        folders were marked, which this run adopts.
+
+    Raises:
+        ValueError: any other folder, naming it and the fix.
+    """
+    root, kind = layout.root, layout.kind()
+    if kind == "file":
         raise ValueError(
             f"--out {root} is a file, not a folder; pick a folder (it is created "
             f"if missing)"
         )
+    if kind == "bad_marker":
+        raise ValueError(
+            f"--out {root}: its marker {layout.marker} {layout.marker_problem()}; "
+            f"nothing in the folder was changed; choose an empty or new --out"
+        )
+    if kind in ("missing", "empty") or (kind == "marked" and (resume or overwrite)):
+        return kind
+    if kind == "marked":
+        raise ValueError(
+            f"--out {root} is not empty ({_listing(layout)}): it holds a "
+            f"formation-bench run; pass --resume to continue it, --overwrite to "
+            f"replace its results (only the benchmark's own files; yours stay), or "
+            f"pick another --out"
+        )
+    if kind == "legacy" and resume:
+        return kind
+    if kind == "legacy":
+        raise ValueError(
+            f"--out {root} is not empty ({_listing(layout)}): it holds a run of an "
+            f"older formation-bench (no {layout.marker.name} marker), which "
+            f"--overwrite does not touch; pass --resume to continue it (that marks "
+            f"it as a results folder), or choose an empty or new --out"
+        )
+    flag = "--resume continues" if resume else "--overwrite replaces"
+    flag = flag if (resume or overwrite) else "--resume and --overwrite act on"
+    raise ValueError(
+        f"--out {root} is not empty ({_listing(layout)}) and is not a formation-bench "
+        f"results folder (it has no {layout.marker.name} marker); {flag} only a "
+        f"folder that formation-bench created, and nothing in this one was changed; "
+        f"choose an empty or new --out"
+    )
+
+
+def _open_folder(layout: Layout, resume: bool, overwrite: bool) -> None:
+    """Create ``--out`` if missing and mark it (or a folder found empty) as ours."""
+    root = layout.root
     try:
         root.mkdir(parents=True, exist_ok=True)
+        # Judged again: another run may have filled the folder since the first look.
+        if _judge(layout, resume, overwrite) == "empty" and not layout.marker.exists():
+            atomic_write_text(layout.marker, layout.marker_text())
     except OSError as error:
         raise _os_error(root, error) from None
+
+
+def _clear(paths: list[Path]) -> None:
+    for path in paths:
+        path.unlink(missing_ok=True)
 
 
 def _prepare(
     layout: Layout,
     config: BenchConfig,
-    resume: bool,
-    overwrite: bool,
-    warn: Callable[[str], None] | None,
+    kind: str,
+    options: _Options,
+    rows: Mapping[tuple[str, str], _Row],
 ) -> list[dict[str, Any]]:
     """Check the folder against this run, write ``config.json``; the kept records.
 
-    Nothing in the folder changes unless every check passed.
+    ``kind`` is the folder's verdict (:func:`_judge`, taken under the lock). Nothing
+    in the folder changes unless every check passed; then only files of the layout
+    do.
     """
-    for path in layout.temporaries():
-        path.unlink()  # left by a run killed while it wrote; this run holds the lock
     recorded = None
-    if resume:
+    records: list[dict[str, Any]] = []
+    if options.resume and kind in ("marked", "legacy"):
         recorded = _read_config(layout)
         if recorded is not None:
             _check_settings(recorded, config, layout.root)
+            _check_models(recorded, rows, layout.root)
         log = load_episode_log(layout.episodes)
-        _check_records(log, config, recorded, layout)
-        records = read_episodes(layout.episodes, repair=True, warn=warn)
-    else:
-        foreign = layout.foreign_entries()
-        if foreign and not overwrite:
-            names = ", ".join(p.name for p in foreign[:3])
-            more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
-            raise ValueError(
-                f"--out {layout.root} is not empty ({names}{more}); pass --resume to "
-                f"continue the run in it, --overwrite to replace its results, or "
-                f"pick another --out"
-            )
+        _check_records(log, config, recorded, layout, rows)
+        # Every check passed: from here on the folder is this run's. Temporaries
+        # are left by a run killed while it wrote; this run holds the lock.
+        _clear(layout.temporaries())
+        records = read_episodes(layout.episodes, repair=True, warn=options.warn)
+        if kind == "legacy":
+            atomic_write_text(layout.marker, layout.marker_text())
+    elif options.overwrite and kind == "marked":
         # Replaces the files of an earlier run (only those), so that no figure or
         # trace of a controller or scenario left out this time survives.
-        for path in layout.result_files():
-            path.unlink()
-        records = []
-    atomic_write_json(layout.config, _merged_config(config, recorded))
+        _clear(layout.temporaries() + layout.result_files())
+    atomic_write_json(layout.config, _merged_config(config, recorded, rows))
     return records
 
 
 def _execute(settings: Mapping[str, Any], chunks: list[Chunk], writer: _Writer) -> None:
+    """Run the chunks on the chosen backend.
+
+    Locally, chunks always run in worker processes, even with one worker: a
+    controller that crashes its process (a segfault, ``os._exit``) costs its row
+    only, never the run.
+    """
     from formation_env.bench import backends
 
     workers = settings["workers"]
     if settings["backend"] == "ray":
         backends.run_ray(chunks, writer, settings["address"], workers)
-    elif workers == 1:
-        backends.run_serial(chunks, writer)
     else:
         backends.run_processes(chunks, writer, workers)
 
@@ -718,21 +778,28 @@ def run_benchmark(
 
     Args:
         config: what to run.
-        out: output folder (created). It must be empty or missing unless
-            ``resume`` or ``overwrite`` is given.
-        workers: local worker processes (``1`` runs in this process); with Ray, the
-            CPUs of a local Ray instance started for the run.
+        out: output folder, created and marked as a results folder (a
+            ``.formation-bench`` file) if missing or empty. A non-empty one must
+            carry the marker and needs ``resume`` or ``overwrite``; anything else
+            is refused before anything in it changes.
+        workers: local worker processes; even ``1`` runs the controllers in a
+            worker process, so that a crash costs its row only (a calling script
+            needs the ``if __name__ == "__main__":`` guard). With Ray, the CPUs of
+            a local Ray instance started for the run.
         backend: ``"local"`` or ``"ray"``.
         address: Ray cluster address (``"auto"``, ``"ray://host:10001"``).
         resume: keep the episodes already in ``out/episodes.jsonl`` and run only the
             missing ones. Every kept record is checked against the recorded
-            settings (``config.json``, and each record's seed and ``config_id``).
+            settings (``config.json``, and each record's seed and ``config_id``,
+            which includes the SHA-256 of each model file). A results folder of a
+            formation-bench from before folders were marked (``run.json`` and
+            ``episodes.jsonl``, no marker) is adopted: checked, then marked.
         plots: write the figures (needs matplotlib).
         progress: show a progress bar (needs tqdm; hidden when stderr is no terminal).
         on_episode: called with each record once it is written.
         command: the command line, logged in ``run.json``.
-        overwrite: replace the results of an earlier run in ``out`` (only the
-            benchmark's own files are removed).
+        overwrite: replace the results of an earlier run in a marked ``out``: the
+            files of :mod:`~formation_env.bench.layout` are removed, nothing else.
         warn: called with a message when ``resume`` repairs ``episodes.jsonl``
             (default: :func:`warnings.warn`).
 
@@ -740,8 +807,10 @@ def run_benchmark(
         The summary and facts about the run.
 
     Raises:
-        ValueError: a bad configuration, an unusable or non-empty ``out``, or
-            ``resume`` into a folder with other settings; the folder is unchanged.
+        ValueError: a bad configuration, an unusable ``out``, a non-empty one
+            without the marker (or without ``resume``/``overwrite``), or ``resume``
+            into a folder with other settings or model files; the folder is
+            unchanged.
         FolderLocked: another run is writing ``out``.
         KeyboardInterrupt: after the episodes finished so far are written.
     """
@@ -763,14 +832,19 @@ def run_benchmark(
         started=time.perf_counter(),
     )
     layout = Layout(Path(out))
-    _open_folder(layout)
+    # The folder is judged before anything in it is created, locked or deleted;
+    # the controllers are probed before the folder is created.
+    _judge(layout, resume, overwrite)
+    rows = _probe(config)
+    _open_folder(layout, resume, overwrite)
     try:
         lock = hold_folder(layout)
         lock.__enter__()
     except OSError as error:
         raise _os_error(layout.root, error) from error
     try:
-        return _run_locked(config, layout, options)
+        kind = _judge(layout, resume, overwrite)  # under the lock: final
+        return _run_locked(config, layout, options, rows, kind)
     finally:
         lock.__exit__(None, None, None)
 
@@ -789,13 +863,16 @@ class _Options:
     started: float
 
 
-def _run_locked(config: BenchConfig, layout: Layout, options: _Options) -> BenchResult:
-    rows = _probe(config)
+def _run_locked(
+    config: BenchConfig,
+    layout: Layout,
+    options: _Options,
+    rows: dict[tuple[str, str], _Row],
+    kind: str,
+) -> BenchResult:
     run_info = _run_info(options.settings, rows)
     try:
-        records = _prepare(
-            layout, config, options.resume, options.overwrite, options.warn
-        )
+        records = _prepare(layout, config, kind, options, rows)
         atomic_write_json(layout.run, run_info)
     except OSError as error:
         # Before any episode ran: the folder is not usable (read-only, say).

@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
+from formation_env.bench.layout import label_problem
 from formation_env.scenarios import CANONICAL, get_scenario
 
 __all__ = [
@@ -206,6 +207,13 @@ class BenchConfig:
     def __post_init__(self) -> None:
         if not self.controllers:
             raise ValueError("no controllers to benchmark; pass --controllers NAME ...")
+        for spec in self.controllers:
+            label = getattr(spec, "label", None)
+            problem = label_problem(label)
+            if problem is not None:
+                long = isinstance(label, str) and len(label) > 40
+                shown = label[:40] + "..." if long else label
+                raise ValueError(f"controller label {shown!r} {problem}")
         labels = [c.label for c in self.controllers]
         duplicates = sorted({x for x in labels if labels.count(x) > 1})
         if duplicates:
@@ -288,21 +296,30 @@ class BenchConfig:
         """What must match for ``--resume`` to reuse recorded episodes."""
         return {"seed": self.seed, "batch_size": self.batch_size, "env": self.env}
 
-    def row_id(self, label: str, scenario: str) -> str:
+    def row_id(
+        self, label: str, scenario: str, models: Sequence[str] = ()
+    ) -> str:
         """A fingerprint of everything that decides the episodes of one row.
 
         Each ``episodes.jsonl`` record carries it as ``config_id``, so that
         ``--resume`` can check every record against the settings even without
-        ``config.json``: the resume key, the controller's target and parameters and
-        the scenario (the episode's seed is checked on its own).
+        ``config.json``: the resume key, the controller's target and parameters, the
+        scenario and the SHA-256 of every model file the controller loads (the
+        episode's seed is checked on its own).
+
+        Args:
+            label: the controller's label.
+            scenario: scenario name.
+            models: SHA-256 (hex) of each model file the row's controller loads.
         """
-        return settings_id(self.resume_key(), self.controller(label), scenario)
+        return settings_id(self.resume_key(), self.controller(label), scenario, models)
 
 
 def settings_id(
     resume_key: Mapping[str, Any],
     spec: ControllerSpec | Mapping[str, Any],
     scenario: str,
+    models: Sequence[str] = (),
 ) -> str:
     """The ``config_id`` of :meth:`BenchConfig.row_id` (a 16-hex-digit SHA-256 prefix).
 
@@ -311,6 +328,8 @@ def settings_id(
             ``config.json``.
         spec: the controller, or its ``config.json`` entry (``target``, ``params``).
         scenario: scenario name.
+        models: SHA-256 of the model files the controller loads. A row without
+            model files keeps the id it had before model hashes were part of it.
     """
     if isinstance(spec, ControllerSpec):
         spec = asdict(spec)
@@ -320,5 +339,7 @@ def settings_id(
         "params": spec["params"],
         "scenario": scenario,
     }
+    if models:
+        key["models"] = sorted(models)
     text = json.dumps(key, sort_keys=True, allow_nan=False, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]

@@ -7,7 +7,8 @@ builds the controller, runs the batch to the end and reports through a callback,
 this order: one ``("episode", record)`` message per finished episode (as it
 finishes), one ``("trace", (row, episode, arrays))`` per traced episode, and finally
 ``("done", chunk_id)`` or ``("error", (chunk_id, message))``. A controller that raises
-ends its chunk with an error message; it never raises out of :func:`run_chunk`.
+(``SystemExit`` included) ends its chunk with an error message; it never raises out of
+:func:`run_chunk`.
 
 The metrics in a record are the env's own (``infos["formation_episode"]``, README,
 "Metrics"), copied, never recomputed: one field per metric of the registry
@@ -189,7 +190,8 @@ def run_chunk(chunk: Chunk, emit: Callable[[Message], None]) -> None:
             send(("trace", (chunk.row, chunk.first + b, arrays)))
     except _EmitFailed as failed:
         raise failed.__cause__ from None
-    except Exception as error:  # noqa: BLE001 - a failing controller must not sink the run
+    # SystemExit too: a controller calling sys.exit() fails its chunk, not the worker.
+    except (Exception, SystemExit) as error:  # noqa: BLE001 - a failing controller must not sink the run
         frames = traceback.extract_tb(error.__traceback__)
         where = (
             f" (at {frames[-1].filename.rsplit('/', 1)[-1]}:{frames[-1].lineno})"

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import secrets
 from collections.abc import Callable, Iterator
@@ -106,17 +107,61 @@ class EpisodeLog:
         return not (self.bad or self.duplicates or self.torn)
 
 
+_LARGEST_INT = 2**63 - 1
+"""Largest integer a record field may hold (a signed 64-bit integer)."""
+_TEXT_KEYS = ("controller", "scenario", "config_id")
+"""The only fields of a record that hold text."""
+
+
+def _scalar_problem(key: str, value: Any) -> bool:
+    """Whether one field of a record holds what no writer of records writes."""
+    if value is None or isinstance(value, bool):
+        return False
+    if isinstance(value, str):
+        return key not in _TEXT_KEYS
+    if isinstance(value, int):
+        return abs(value) > _LARGEST_INT
+    if isinstance(value, float):
+        return not math.isfinite(value)
+    return True  # a list or an object: records are flat
+
+
+def _metrics_problem(record: dict[str, Any]) -> bool:
+    """Whether a registered metric's value has the wrong type (a flag as a number)."""
+    from formation_env.metrics import episode_metrics
+
+    for metric in episode_metrics():
+        value = record.get(metric.name)
+        if value is None:
+            continue
+        if (metric.kind == "bool") != isinstance(value, bool):
+            return True
+        if metric.kind != "bool" and isinstance(value, str):
+            return True
+    return False
+
+
 def _parse(line: bytes) -> dict[str, Any] | None:
+    """The record on one line, or ``None`` when the line is no valid record.
+
+    Any line at all gives one of the two, never an exception: bad bytes, deep nesting
+    (``RecursionError``), huge numbers, text where a number belongs.
+    """
     try:
         record = json.loads(line)
-        if not isinstance(record, dict):
-            return None
-        key = (record["controller"], record["scenario"], record["episode"])
-        if not all(isinstance(k, str) for k in key[:2]) or not isinstance(key[2], int):
-            return None
-        if isinstance(key[2], bool) or key[2] < 0:
-            return None
-    except (ValueError, KeyError, TypeError):
+    except (ValueError, RecursionError):
+        return None
+    if not isinstance(record, dict):
+        return None
+    controller, scenario = record.get("controller"), record.get("scenario")
+    episode = record.get("episode")
+    if not (isinstance(controller, str) and isinstance(scenario, str)):
+        return None
+    if isinstance(episode, bool) or not isinstance(episode, int) or episode < 0:
+        return None
+    if any(_scalar_problem(key, value) for key, value in record.items()):
+        return None
+    if _metrics_problem(record):
         return None
     return record
 
