@@ -82,6 +82,14 @@ class LawController(BatchController):
         self.name = name or type(self).__name__
         self.n_agents = self.task.n_agents
         self.obs_dim = self.task.obs_dim
+        if not self.task.observe_others:
+            raise ValueError(
+                f"{self.name} reads every other robot's relative position and desired "
+                f"offset (the paper's law sums over the graph and every robot closer "
+                f"than d); this env observes only the k nearest "
+                f"(observation='k_nearest'): build it with observation='full' (the "
+                f"default) for analytic controllers"
+            )
         # The layout's named slices, resolved once: decoding is on the hot path.
         self._fields = {
             key: (self.layout.slices[key], self.layout.fields[key])

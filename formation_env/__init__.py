@@ -21,6 +21,7 @@ from __future__ import annotations
 from gymnasium.envs.registration import register, registry
 
 from formation_env.config import EnvConfig, make_config
+from formation_env.core import NonFiniteStateError
 from formation_env.dynamics import Dynamics, dynamics_models, register_dynamics
 from formation_env.envs.infos import episode_metrics
 from formation_env.envs.parallel import FormationParallelEnv, env, parallel_env, raw_env
@@ -37,6 +38,7 @@ from formation_env.task import TaskInfo
 __version__ = "0.1.0"
 
 __all__ = [
+    "NonFiniteStateError",
     "parallel_env",
     "env",
     "raw_env",

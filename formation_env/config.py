@@ -352,6 +352,22 @@ def _normalise(kwargs: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _check_model_kwargs(cfg: EnvConfig) -> None:
+    """Refuse a kwarg that only another dynamics model reads (it would be ignored)."""
+    mine = set(get_dynamics(cfg.dynamics).config_params)
+    for name in dynamics_models():
+        for key in get_dynamics(name).config_params:
+            if key not in mine and getattr(cfg, key, None) is not None:
+                readers = sorted(
+                    m for m in dynamics_models() if key in get_dynamics(m).config_params
+                )
+                raise ValueError(
+                    f"{key}={getattr(cfg, key)!r} applies only to dynamics "
+                    f"{readers}, not {cfg.dynamics!r}, which would ignore it; drop "
+                    f"{key} or pass dynamics={readers[0]!r}"
+                )
+
+
 def make_config(**kwargs: Any) -> EnvConfig:
     """Validate keyword arguments into an :class:`EnvConfig`.
 
@@ -388,6 +404,7 @@ def make_config(**kwargs: Any) -> EnvConfig:
             "point robots (dynamics='point') take front-point velocities only; use "
             "action_type='front_point' or dynamics='unicycle'"
         )
+    _check_model_kwargs(cfg)
     _choice("integrator", cfg.integrator, INTEGRATORS)
     _check_observation(cfg)
     _choice("render_mode", cfg.render_mode, (None,) + RENDER_MODES)
@@ -603,6 +620,58 @@ def validate_seed(seed: Any, num_envs: int = 1) -> list[int] | None:
     return [one(s, f"seed[{b}]") for b, s in enumerate(seeds)]
 
 
+def _real_items(items: list | tuple) -> bool:
+    """No bool, string or other non-number inside a (nested) list of actions."""
+    for item in items:
+        if isinstance(item, np.ndarray):
+            if item.dtype.kind not in "fiu":
+                return False
+        elif isinstance(item, (list, tuple)):
+            if not _real_items(item):
+                return False
+        elif isinstance(item, (bool, np.bool_)) or not isinstance(
+            item, (int, float, np.integer, np.floating)
+        ):
+            return False
+    return True
+
+
+def real_array(value: Any, what: str = "actions") -> np.ndarray:
+    """``value`` as a float64 array if it holds real numbers only, else refuse it.
+
+    The one conversion every shell applies to actions: ints and floats (Python or
+    numpy) pass; bools, strings, complex numbers, ragged nests and other objects are
+    refused alike, in every shell (``np.asarray(..., dtype=float)`` would silently
+    parse ``"0.5"`` and take ``True`` as 1).
+
+    Raises:
+        ValueError: naming ``what`` and the value.
+    """
+    if isinstance(value, (list, tuple)) and not _real_items(value):
+        # numpy would promote [True, 0.5] to floats: look at the items themselves.
+        raise ValueError(
+            f"{what} must be real numbers (int or float), got {value!r}; bools, "
+            f"strings and objects are not actions"
+        )
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as error:  # ragged
+        raise ValueError(
+            f"{what} must be real numbers, got {value!r} ({error})"
+        ) from None
+    if arr.dtype.kind == "c":
+        raise ValueError(
+            f"{what} must be real numbers, got complex values; pass the real part "
+            f"(np.real(...)) if that is what you meant"
+        )
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(
+            f"{what} must be real numbers (int or float), got dtype {arr.dtype} "
+            f"({value!r}); bools, strings and objects are not actions"
+        )
+    return arr.astype(np.float64, copy=False)
+
+
 def check_actions(
     actions: Any, num_envs: int, n_agents: int, names: list[str] | None = None
 ) -> np.ndarray:
@@ -622,25 +691,7 @@ def check_actions(
         ValueError: complex, non-numeric, wrong shape, NaN or inf, naming the
             environment and robot.
     """
-    try:
-        arr = np.asarray(actions)
-        if arr.dtype.kind == "O":  # mixed Python objects: look closer
-            arr = np.array(actions, dtype=np.float64)
-    except (TypeError, ValueError) as error:  # ragged, or not numbers
-        raise ValueError(
-            f"actions must be real numbers of shape ({num_envs}, {n_agents}, 2), got "
-            f"{actions!r} ({error})"
-        ) from None
-    if arr.dtype.kind == "c":
-        raise ValueError(
-            "actions must be real numbers, got complex values; pass the real part "
-            "(np.real(actions)) if that is what you meant"
-        )
-    if arr.dtype.kind not in "fiub":
-        raise ValueError(
-            f"actions must be real numbers, got dtype {arr.dtype} ({actions!r})"
-        )
-    arr = arr.astype(np.float64, copy=False)
+    arr = real_array(actions, "actions")
     expected = (num_envs, n_agents, 2)
     if arr.shape == (n_agents, 2) and num_envs == 1:
         arr = arr[None]

@@ -44,9 +44,10 @@ from formation_env.config import (
     validate_seed,
 )
 from formation_env.dynamics import get_dynamics
+from formation_env.dynamics.base import is_builtin
 from formation_env.dynamics._common import R_ALPHA, R_APPLIED, R_COS, R_SIN, R_SIZE, R_U
 from formation_env.episode import EpisodeStats
-from formation_env.hooks import StepView, overrides, task_hooks
+from formation_env.hooks import CompositeHooks, StepView, overrides, task_hooks
 from formation_env.metrics import SUCCESS_TOLERANCE, VIOLATION_RATIO, user_metrics
 from formation_env.obstacles import START_TRIES, first_overlap
 from formation_env.scenarios import random_start
@@ -54,6 +55,7 @@ from formation_env.task import TaskInfo
 
 __all__ = [
     "FormationCore",
+    "NonFiniteStateError",
     "StepResult",
     "EPISODE_KEYS",
     "STEP_INFO_KEYS",
@@ -74,6 +76,11 @@ STEP_INFO_KEYS = (
 
 from formation_env.metrics import BUILTIN_NAMES as EPISODE_KEYS  # noqa: E402
 
+START_ROOM_DRAWS = 256
+"""Trial starts drawn at construction to check that obstacles leave room for starts."""
+START_ROOM_MIN = 0.1
+"""Least clear fraction of random starts an env with obstacles is built with."""
+
 PARALLEL_MIN_ENVS = 8
 """Batches of this many environments or more run the ``prange`` kernels."""
 _PARALLEL_LOCK = threading.Lock()
@@ -92,6 +99,18 @@ _ENV_FLAGS = {
     "formation_reached": kernel.M_REACHED,
     "obstacle_collision": kernel.M_OBSTACLE_COLLISION,
 }
+
+
+class NonFiniteStateError(FloatingPointError):
+    """A step made the state NaN or inf; the message names the source."""
+
+
+def _builtin_hooks(hooks: Any) -> bool:
+    """Whether every part of a task's hooks is this package's own code."""
+    if hooks is None:
+        return True
+    parts = hooks.parts if isinstance(hooks, CompositeHooks) else [hooks]
+    return all(type(p).__module__.startswith("formation_env.") for p in parts)
 
 
 @dataclasses.dataclass
@@ -216,6 +235,9 @@ class FormationCore:
             task, self.config, VIOLATION_RATIO, SUCCESS_TOLERANCE, self.layout
         )
         self._user = user_metrics()
+        self._guarded = bool(self._user) or not (
+            is_builtin(self.dynamics) and _builtin_hooks(self.hooks)
+        )
         self._build_constants()
         self._check_start_room()
         self._allocate()
@@ -530,25 +552,67 @@ class FormationCore:
         """One environment's start poses ``(n, 3)`` from its hooks or scenario."""
         task = self.task
         poses = self.hooks.start(rng, task, spawn_radius) if custom else None
-        if poses is None and self.scenario is not None:
+        if poses is not None:
+            poses = self._check_hook_start(poses)
+        elif self.scenario is not None:
             poses = self.scenario.sample_start(
                 rng, task.formation, task.ell, spawn_radius
             )
-        elif poses is None:
+        else:
             radius = spawn_radius or max(
                 0.5, 2.0 * np.abs(task.formation.offsets).max()
             )
             poses = random_start(rng, task.formation, task.ell, radius)
         return poses
 
+    def _check_hook_start(self, poses: Any) -> np.ndarray:
+        """A hook's start poses, checked as ``initial_state`` is (finite, in range,
+        no overlap), with an error that names the hook."""
+        try:
+            arr = np.asarray(poses)
+            if self._point and arr.shape == (self.n_agents, 3):
+                arr = arr[:, :2]
+            return check_initial_state(
+                arr, 1, self.n_agents, self._point, 2.0 * self.task.body_radius
+            )[0]
+        except (TypeError, ValueError) as error:
+            raise ValueError(
+                f"the start hook {type(self.hooks).__qualname__}.start returned poses "
+                f"that an initial_state would be refused for: {error}; fix the hook"
+            ) from None
+
     def _check_start_room(self) -> None:
-        """Refuse, at construction, obstacles that leave no random start clear."""
+        """Refuse, at construction, obstacles that leave too little room for starts.
+
+        A reset draws up to ``START_TRIES`` random team starts until one is clear of
+        every disc. ``START_ROOM_DRAWS`` trial draws estimate the clear fraction
+        ``p``; below ``START_ROOM_MIN`` a reset would fail with a probability of
+        about ``(1 - p) ** START_TRIES`` (1e-9 at ``p = 0.1``), so the env is refused
+        with the numbers instead of failing at random later.
+        """
         if len(self._obstacles) == 0:
             return
         if self.scenario is not None and self.scenario.start == "fixed":
             return  # checked by build_task
         rng = np.random.default_rng(0)
-        self._sample_starts(np.zeros(1, dtype=np.int64), None, None, [rng])
+        custom = overrides(self.hooks, "start")
+        radius = self.config.spawn_radius
+        clear = 0
+        for _ in range(START_ROOM_DRAWS):
+            poses = self._draw_start(rng, custom, radius)
+            hit = first_overlap(poses[:, :2], self._obstacles, self.task.body_radius)
+            clear += hit is None
+        p = clear / START_ROOM_DRAWS
+        if p < START_ROOM_MIN:
+            failure = (1.0 - p) ** START_TRIES
+            raise ValueError(
+                f"the obstacles leave too little room for random starts: {clear} of "
+                f"{START_ROOM_DRAWS} trial starts are clear of every disc (p = "
+                f"{p:.3f}), so a reset would fail with probability {failure:.2g} "
+                f"after {START_TRIES} draws; need p >= {START_ROOM_MIN}. Move or "
+                f"shrink the obstacles near the start disc, or pass a larger "
+                f"spawn_radius"
+            )
 
     def _begin(self, envs: np.ndarray, starts: np.ndarray) -> None:
         """Put new episodes into ``envs`` and evaluate their first instant."""
@@ -621,6 +685,20 @@ class FormationCore:
             raise RuntimeError(
                 "every environment has finished its episode; call reset() to start new ones"
             )
+        # A step commits everything or nothing. Our own kernels and hooks cannot fail
+        # once the actions are valid; user code (a registered dynamics model, task
+        # hooks, metrics) can, so with it the state is saved first and put back.
+        saved = self._save() if self._guarded else None
+        try:
+            result = self._advance(arr, active, full)
+        except BaseException:
+            if saved is not None:
+                self._restore(saved)
+            raise
+        return result if self._step_only else self._public(result)
+
+    def _advance(self, arr: np.ndarray, active: np.ndarray, full: bool) -> StepResult:
+        """The body of :meth:`step` once the actions are valid."""
         noise = (
             self._draws(active, self.dynamics.noise_width)
             if self._noisy_act
@@ -630,6 +708,9 @@ class FormationCore:
             self._dyn_kernels,
             active, arr, self.poses, self.extra, self._rs, self._delay, noise, self._dyn_params,
         )  # fmt: skip
+        bad = kernel.first_nonfinite(active, self.poses, self.extra, self._rs)
+        if bad >= 0:
+            self._refuse_nonfinite(bad)
         previous = (self._obs, self._env_out, self._agent_out, self._rewards)
         self._obs, self._env_out, self._agent_out, rewards = self._outputs()
         self._rewards = rewards
@@ -646,8 +727,61 @@ class FormationCore:
         terminated, truncated = done[:, 0], done[:, 1]
         self._apply_hooks(active, arr, rewards, terminated)
         truncated &= ~terminated
-        result = self._end_episodes(rewards, terminated, truncated)
-        return result if self._step_only else self._public(result)
+        return self._end_episodes(rewards, terminated, truncated)
+
+    def _refuse_nonfinite(self, flat: int) -> None:
+        """Raise for a state the dynamics model made NaN or inf (robot ``flat``)."""
+        b, i = divmod(int(flat), self.n_agents)
+        name = self.task.dynamics
+        state = self.poses[b, i].tolist() + self.extra[b, i].tolist()
+        if not self._guarded:
+            # A built-in model cannot get here with finite actions and valid
+            # parameters; if it ever does, the state is not trustworthy either way.
+            self._needs_reset = True
+        raise NonFiniteStateError(
+            f"the dynamics model {name!r} ({type(self.dynamics).__qualname__}) made "
+            f"the state of robot_{i} (environment {b}) non-finite: {state}; the step "
+            f"was undone. Fix the model's kernel (it must keep poses finite)"
+            + ("" if self._guarded else "; call reset() to go on")
+        )
+
+    def _save(self) -> tuple:
+        """What a step may change, to undo it (see :meth:`step`)."""
+        arrays = tuple(
+            a.copy()
+            for a in (
+                self.poses, self.extra, self._rs, self._delay, self.t, self._acc,
+                self._ring, self.done,
+            )
+        )  # fmt: skip
+        user = {k: v.copy() for k, v in self.episodes._user_acc.items()}
+        user_step = {k: v.copy() for k, v in self._user_step.items()}
+        rngs = (
+            None
+            if self._rngs is None
+            else [g.bit_generator.state for g in self._rngs]
+        )
+        refs = (self._obs, self._env_out, self._agent_out, self._rewards, self._spare)
+        return arrays, user, user_step, rngs, refs, self._needs_reset
+
+    def _restore(self, saved: tuple) -> None:
+        """Put back what :meth:`_save` saved."""
+        arrays, user, user_step, rngs, refs, needs_reset = saved
+        targets = (
+            self.poses, self.extra, self._rs, self._delay, self.t, self._acc,
+            self._ring, self.done,
+        )  # fmt: skip
+        for target, value in zip(targets, arrays, strict=True):
+            target[...] = value
+        for k, v in user.items():
+            self.episodes._user_acc[k][...] = v
+        for k, v in user_step.items():
+            self._user_step[k][...] = v
+        if rngs is not None and self._rngs is not None:
+            for g, state in zip(self._rngs, rngs, strict=True):
+                g.bit_generator.state = state
+        self._obs, self._env_out, self._agent_out, self._rewards, self._spare = refs
+        self._needs_reset = needs_reset
 
     def _outputs(self) -> tuple[np.ndarray, ...]:
         """This step's output arrays: observations, team and robot metrics, rewards.
@@ -707,10 +841,7 @@ class FormationCore:
             return
         view = self._view(active, actions)
         for metric in self._user:
-            values = np.asarray(metric.step(view), dtype=np.float64).reshape(
-                self.num_envs
-            )
-            self._user_step[metric.name] = values
+            self._user_step[metric.name] = self._user_values(metric, view)
         if self._user:
             self.episodes.user_step(active, self._user_step, actions is None)
         if wants[0]:
@@ -723,6 +854,23 @@ class FormationCore:
             hooks.rewards(view, rewards)
         if actions is not None and wants[2]:
             hooks.terminations(view, terminated)
+
+    def _user_values(self, metric: Any, view: StepView) -> np.ndarray:
+        """A user metric's ``(num_envs,)`` values of the instant, checked."""
+        try:
+            values = np.asarray(metric.step(view), dtype=np.float64)
+        except Exception as error:
+            raise RuntimeError(
+                f"metric {metric.name!r} failed ({type(error).__name__}: {error}); "
+                f"the step was undone"
+            ) from error
+        if values.shape != (self.num_envs,) and values.size != self.num_envs:
+            raise ValueError(
+                f"metric {metric.name!r} returned shape {values.shape}; its step "
+                f"function must return one value per environment, shape "
+                f"({self.num_envs},); the step was undone"
+            )
+        return values.reshape(self.num_envs)
 
     def _end_episodes(
         self, rewards: np.ndarray, terminated: np.ndarray, truncated: np.ndarray
@@ -787,6 +935,10 @@ class FormationCore:
             self._step_only = False
 
     # ------------------------------------------------------------------ infos
+    def current_infos(self) -> dict[str, Any]:
+        """The metrics of the current instant as arrays (as a reset returns them)."""
+        return self._step_infos()
+
     def _step_infos(self) -> dict[str, Any]:
         """The metrics of the current instant as arrays (views of fresh arrays)."""
         user = self._user_step if self._user else None

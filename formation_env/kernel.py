@@ -49,7 +49,7 @@ from formation_env.dynamics._common import (
     R_U_PREV,
 )
 
-__all__ = ["task_serial", "task_parallel", "task_params"]
+__all__ = ["task_serial", "task_parallel", "task_params", "first_nonfinite"]
 
 # Task parameters.
 (
@@ -420,3 +420,27 @@ def task_parallel(
     for b in prange(poses.shape[0]):
         if active[b]:
             _task_env(b, start, actions, poses, rs, noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out)  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def first_nonfinite(active, poses, extra, rs):
+    """The first robot whose state is not finite after a dynamics step, or ``-1``.
+
+    Checks each active environment's poses, extra state and heading ``cos``/``sin``
+    (what the next step and the metrics read) and returns ``b * n + i`` of the first
+    robot with a NaN or inf. One pass over the state: a small share of a step.
+    """
+    B, n = poses.shape[0], poses.shape[1]
+    for b in range(B):
+        if not active[b]:
+            continue
+        for i in range(n):
+            total = poses[b, i, 0] + poses[b, i, 1] + poses[b, i, 2]
+            total += rs[b, i, R_COS] + rs[b, i, R_SIN]
+            for k in range(extra.shape[2]):
+                total += extra[b, i, k]
+            # NaN and inf (of either sign) propagate into the sum; finite values
+            # bounded as the state is cannot overflow it.
+            if not math.isfinite(total):
+                return b * n + i
+    return -1

@@ -37,6 +37,7 @@ __all__ = [
     "get_metric",
     "user_metrics",
     "registry_version",
+    "RESERVED_NAMES",
     "SUCCESS_TOLERANCE",
     "VIOLATION_RATIO",
     "TRAPPED_SPEED",
@@ -222,31 +223,82 @@ def registry_version() -> int:
 
 BUILTIN_NAMES = tuple(m.name for m in _BUILTIN)
 """Names of the metrics the compiled kernel computes, in record order."""
+_BUILTIN_BY_NAME = {m.name: m for m in _BUILTIN}
 
 
-def register_metric(metric: Metric) -> Metric:
+RESERVED_NAMES = frozenset(
+    {
+        # instant infos of every step (formation_env.core.STEP_INFO_KEYS)
+        "formation_error", "min_distance", "min_distance_ratio", "collision",
+        "violation", "formation_reached", "obstacle_collision",
+        "obstacle_clearance_ratio", "time_s",
+        # per-robot infos, Gymnasium's and the wrappers' keys
+        "agent_error", "agent_min_distance", "agent_collision", "episode",
+        "final_obs", "final_info", "formation_episode", "formation_episode_done",
+        # the benchmark's record fields besides the metrics
+        "controller", "scenario", "seed", "n_agents", "config_id", "wall_s",
+    }
+)  # fmt: skip
+"""Keys that belong to the env's infos or the benchmark's records: a metric of that
+name would overwrite them, so :func:`register_metric` refuses them (built-in metric
+names such as ``collision`` are also instant info keys: replacing one needs
+``replace=True``)."""
+
+
+def register_metric(metric: Metric, replace: bool = False) -> Metric:
     """Add a metric to the registry (envs created afterwards compute it).
 
     Args:
         metric: a :class:`Metric` with a ``step`` function.
+        replace: allow replacing a metric of the same name, a built-in included (the
+            ``step`` function then supplies the value the kernel computed; restore
+            the built-in with :func:`unregister_metric`).
 
     Raises:
-        ValueError: the name is taken, or the metric has no ``step`` function.
+        TypeError: ``metric`` is not a :class:`Metric`.
+        ValueError: the name is taken (without ``replace``), reserved for an info or
+            record key, starts with ``_`` or ``formation_episode_``, or the metric
+            has no ``step`` function; the registry is unchanged.
     """
-    if metric.name in _REGISTRY:
-        raise ValueError(f"a metric named {metric.name!r} is registered already")
+    if not isinstance(metric, Metric):
+        raise TypeError(
+            f"register_metric takes a formation_env.metrics.Metric, got "
+            f"{type(metric).__name__}"
+        )
+    name = metric.name
+    builtin = name in BUILTIN_NAMES
+    if (name in RESERVED_NAMES and not builtin) or name.startswith(
+        ("_", "formation_episode")
+    ):
+        raise ValueError(
+            f"metric name {name!r} is reserved: the env's infos or the benchmark's "
+            f"records use it; choose another name"
+        )
+    if name in _REGISTRY and not replace:
+        what = "a built-in metric" if builtin else "registered already"
+        raise ValueError(
+            f"a metric named {name!r} is {what}; choose another name, or pass "
+            f"replace=True to replace it"
+        )
     if metric.step is None:
         raise ValueError(
-            f"metric {metric.name!r} needs a step function f(view) -> (b,) values"
+            f"metric {name!r} needs a step function f(view) -> (b,) values"
         )
-    _REGISTRY[metric.name] = metric
+    if not callable(metric.step):
+        raise TypeError(f"metric {name!r}: step must be callable, got {metric.step!r}")
+    _REGISTRY[name] = metric
     _VERSION[0] += 1
     return metric
 
 
 def unregister_metric(name: str) -> None:
-    """Remove a user metric (built-ins stay)."""
+    """Remove a user metric; a replaced built-in gets its kernel value back."""
     if name in BUILTIN_NAMES:
+        builtin = _BUILTIN_BY_NAME[name]
+        if _REGISTRY[name] is not builtin:
+            _REGISTRY[name] = builtin
+            _VERSION[0] += 1
+            return
         raise ValueError(f"{name!r} is a built-in metric and cannot be removed")
     if _REGISTRY.pop(name, None) is not None:
         _VERSION[0] += 1

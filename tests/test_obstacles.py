@@ -163,7 +163,7 @@ def test_obstacle_on_a_start_is_refused():
     with pytest.raises(ValueError, match="overlaps the disc"):
         env.reset(options={"initial_state": [[0.05, 0.0, 0.0], [1.0, 1.0, 0.0]]})
     assert env.rngs[0].bit_generator.state == before
-    with pytest.raises(ValueError, match="no start clear of the obstacles"):
+    with pytest.raises(ValueError, match="trial starts are clear of every disc"):
         fe.parallel_env(n_agents=2, obstacles=[[0.0, 0.0, 5.0]], spawn_radius=0.5)
     with pytest.raises(ValueError, match="goal slot"):
         fe.parallel_env(n_agents=2, goal=[3.0, 3.0], obstacles=[[3.0, 3.0, 0.3]])

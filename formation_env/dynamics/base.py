@@ -24,12 +24,15 @@ class Dynamics:
         extra_state: names of per-robot state beyond the pose, kept in the core's
             ``extra`` array ``(num_envs, n, len(extra_state))``.
         noise_width: standard normal draws per robot per step for actuation noise.
+        config_params: env kwargs that only this model reads.
     """
 
     name: ClassVar[str] = ""
     point: ClassVar[bool] = False
     extra_state: ClassVar[tuple[str, ...]] = ()
     noise_width: ClassVar[int] = 2
+    config_params: ClassVar[tuple[str, ...]] = ()
+    """Env kwargs only this model reads (the env refuses them for other models)."""
 
     def params(self, task: TaskInfo, config: EnvConfig) -> np.ndarray:
         """The float64 parameter vector the kernel reads (units as the config)."""
@@ -55,12 +58,62 @@ class Dynamics:
 _MODELS: dict[str, type[Dynamics]] = {}
 
 
-def register_dynamics(model: type[Dynamics]) -> type[Dynamics]:
-    """Register a dynamics class under ``model.name`` (usable as a decorator)."""
-    if not model.name:
-        raise ValueError(f"{model.__name__} needs a non-empty name")
-    _MODELS[model.name] = model
+_BUILTIN_MODELS = ("unicycle", "point", "unicycle_accel")
+"""The models this package ships; :func:`register_dynamics` replaces them only when
+asked (``replace=True``)."""
+
+
+def register_dynamics(
+    model: type[Dynamics] | None = None, *, replace: bool = False
+) -> Any:
+    """Register a dynamics class under ``model.name`` (usable as a decorator).
+
+    ``@register_dynamics`` or ``@register_dynamics(replace=True)``.
+
+    Args:
+        model: a subclass of :class:`Dynamics` with a non-empty ``name`` that
+            overrides ``params`` and ``kernel``.
+        replace: allow replacing a registered model of the same name (the built-in
+            ``unicycle``, ``point`` and ``unicycle_accel`` included).
+
+    Raises:
+        TypeError: ``model`` is not a :class:`Dynamics` subclass, or it does not
+            implement ``params`` and ``kernel``.
+        ValueError: an empty or non-identifier name, or a name taken (without
+            ``replace``); the registry is unchanged.
+    """
+    if model is None:
+        return lambda cls: register_dynamics(cls, replace=replace)
+    if not (isinstance(model, type) and issubclass(model, Dynamics)):
+        raise TypeError(
+            f"register_dynamics takes a subclass of formation_env.Dynamics, got "
+            f"{model!r}"
+        )
+    name = model.name
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(
+            f"{model.__name__}.name must be a non-empty identifier, got {name!r}"
+        )
+    missing = [
+        m for m in ("params", "kernel") if getattr(model, m) is getattr(Dynamics, m)
+    ]
+    if missing:
+        raise TypeError(f"{model.__name__} must implement {missing} of Dynamics")
+    current = _MODELS.get(name)
+    if current is not None and current is not model and not replace:
+        what = "a built-in model" if name in _BUILTIN_MODELS else "registered already"
+        raise ValueError(
+            f"dynamics {name!r} is {what} ({current.__module__}."
+            f"{current.__qualname__}); choose another name, or pass replace=True"
+        )
+    _MODELS[name] = model
     return model
+
+
+def is_builtin(model: Dynamics | type[Dynamics]) -> bool:
+    """Whether a model is one of this package's own (its kernel cannot fail)."""
+    cls = model if isinstance(model, type) else type(model)
+    return cls.__module__.startswith("formation_env.dynamics.")
 
 
 def dynamics_models() -> list[str]:

@@ -95,6 +95,7 @@ class UnicycleAccel(Dynamics):
 
     name = "unicycle_accel"
     extra_state = ("right_wheel_speed", "left_wheel_speed")
+    config_params = ("wheel_accel_max",)
 
     def params(self, task: Any, config: Any) -> np.ndarray:  # noqa: D102
         accel = getattr(config, "wheel_accel_max", None)

@@ -33,6 +33,7 @@ from gymnasium import logger, spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from formation_env.config import real_array
 from formation_env.core import STEP_INFO_KEYS
 from formation_env.envs.infos import batched_episode
 from formation_env.envs.vector import FormationVectorEnv
@@ -129,21 +130,15 @@ class FormationGymVectorEnv(VectorEnv):
         Returns:
             observations ``(num_envs, n * obs_dim)`` float32 and infos.
         """
+        # The core checks seed and options before it changes anything.
+        obs, infos = self.core.reset(seed=seed, options=options)
         if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             super().reset(seed=int(seed))
         mask = None if options is None else options.get("reset_mask")
-        if mask is not None:
-            mask = np.asarray(mask)
-            if mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
-                raise ValueError(
-                    f"options['reset_mask'] must be a bool array of shape "
-                    f"({self.num_envs},), got {mask.dtype} {mask.shape}"
-                )
-        obs, infos = self.core.reset(seed=seed, options=options)
         if mask is None:
             self._autoreset_envs[:] = False
         else:
-            self._autoreset_envs[mask] = False
+            self._autoreset_envs[np.asarray(mask)] = False
         return self._joint(obs), self._infos(infos)
 
     def step(
@@ -151,7 +146,7 @@ class FormationGymVectorEnv(VectorEnv):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Advance every environment by ``dt`` with joint actions ``(num_envs, 2 n)``."""
         B, n = self.num_envs, self._n
-        arr = np.asarray(actions, dtype=np.float64)
+        arr = real_array(actions, "actions")
         if arr.shape != (B, 2 * n):
             raise ValueError(
                 f"actions must have shape ({B}, {2 * n}): [ax, ay] of each of the {n} "

@@ -21,6 +21,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import conversions, wrappers
 
+from formation_env.config import real_array
 from formation_env.envs._shell import SingleTeamShell
 
 __all__ = ["FormationParallelEnv", "FormationAECEnv", "parallel_env", "env", "raw_env"]
@@ -176,17 +177,12 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
                 f"unknown {extra}"
             )
         try:
-            joint = np.array([actions[a] for a in agents], dtype=np.float64)
-        except (ValueError, TypeError):
-            joint = None  # ragged or non-numeric: the loop below names the robot
+            joint = real_array([actions[a] for a in agents])
+        except ValueError:
+            joint = None  # ragged or not real numbers: the loop below names the robot
         if joint is None or joint.shape != (len(agents), 2):
             for agent in agents:
-                value = np.asarray(actions[agent], dtype=np.float64)
-                if value.shape != (2,):
-                    raise ValueError(
-                        f"action of {agent} must have shape (2,), got {value.shape}; "
-                        f"each robot takes [ax, ay] in [-1, 1]"
-                    )
+                _check_agent_action(agent, actions[agent])
         result = self._core.step_result(joint[None])
         obs_d = self._split(result.obs[0])
         rew_d = dict(zip(agents, result.rewards[0].tolist(), strict=True))
@@ -270,12 +266,7 @@ class FormationAECEnv(conversions.parallel_to_aec_wrapper):
 
 
 def _check_agent_action(agent: str, action: Any) -> None:
-    value = np.asarray(action)
-    if value.dtype.kind not in "fiu":
-        raise ValueError(
-            f"action of {agent} must be two real numbers [ax, ay] in [-1, 1], got "
-            f"{action!r}"
-        )
+    value = real_array(action, f"action of {agent}")
     if value.shape != (2,):
         raise ValueError(
             f"action of {agent} must have shape (2,), got {value.shape}; each robot "

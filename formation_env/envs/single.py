@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from formation_env.config import real_array, validate_seed
 from formation_env.envs._shell import SingleTeamShell
 from formation_env.envs.parallel import _ENV_DOC
 
@@ -43,10 +44,18 @@ class FormationEnv(SingleTeamShell, gym.Env[np.ndarray, np.ndarray]):  # noqa: D
         self, *, seed: int | None = None, options: dict | None = None
     ) -> tuple[np.ndarray, dict]:
         """Start an episode; ``options`` as in ``parallel_env().reset``."""
-        super().reset(seed=seed)
+        # Seeds as every shell takes them (np.int64 yes, True no), checked before
+        # anything changes; a refused reset leaves the generator as it was.
+        seeds = validate_seed(seed)
+        kept = (self._np_random, self._np_random_seed)
+        super().reset(seed=None if seeds is None else seeds[0])
         # The core draws from this env's np_random, so gym.make(...).reset(seed=s) and
         # parallel_env().reset(seed=s) start from the same state.
-        obs, _ = self._core.reset(options=options, rngs=[self.np_random])
+        try:
+            obs, _ = self._core.reset(options=options, rngs=[self.np_random])
+        except BaseException:
+            self._np_random, self._np_random_seed = kept
+            raise
         self._started()
         return obs[0].ravel(), self._team_info(self._core.current_result())
 
@@ -55,7 +64,7 @@ class FormationEnv(SingleTeamShell, gym.Env[np.ndarray, np.ndarray]):  # noqa: D
         if self._ended:
             raise RuntimeError("the episode has ended; call reset() before step()")
         n = self.task.n_agents
-        arr = np.asarray(action, dtype=np.float64)
+        arr = real_array(action, "action")
         if arr.shape != (2 * n,):
             raise ValueError(
                 f"action must have shape ({2 * n},): [ax, ay] of each of the {n} robots, "

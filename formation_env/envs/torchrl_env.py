@@ -203,7 +203,10 @@ class _FormationTorchRL:
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict.get("_reset").reshape(-1).cpu().numpy().astype(bool)
-        if mask is None or mask.all() or not self._started:
+        if mask is not None and self._started and not mask.any():
+            # TorchRL's convention: an all-False "_reset" resets nothing.
+            obs, infos = self.core.observations, self.core.current_infos()
+        elif mask is None or mask.all() or not self._started:
             obs, infos = self.core.reset(seed=self._seed)
             self._seed = None
             self._term[:] = self._trunc[:] = False
