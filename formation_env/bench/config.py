@@ -58,6 +58,9 @@ PREFERRED_ORDER = (
     "khatib",
     "khatib_printed",
     "cbf",
+    "orca",
+    "hrvo",
+    "social_force",
     "ppo",
     "residual_ppo",
 )
