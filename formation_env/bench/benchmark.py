@@ -27,6 +27,7 @@ from formation_env.bench.config import (
     settings_id,
 )
 from formation_env.bench.layout import CONFIG, Layout
+from formation_env.bench.report import write_report
 from formation_env.bench.runner import Chunk, Message
 from formation_env.bench.storage import (
     EpisodeLog,
@@ -900,6 +901,7 @@ def _run_locked(
             figures = write_plots(summary, records, layout.root)
         except Exception as error:  # noqa: BLE001 - the results are written already
             options.warn(f"no plots: {type(error).__name__}: {error}")
+    figures += write_report(summary, records, layout.root, options.plots, options.warn)
     wall = time.perf_counter() - options.started
     run_info.update(
         status="finished",

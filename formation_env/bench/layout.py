@@ -9,6 +9,11 @@
                             (``--resume`` checks each record against it)
 ``summary.json``            ``{"rows": [...]}``, one row per controller and scenario
 ``summary.md``              the table, units in the headers
+``marl_eval.json``          the episodes in marl-eval's layout, seed blocks as runs
+                            (see :mod:`formation_env.bench.report`)
+``aggregate.json``          rliable's IQM, probabilities of improvement and
+                            performance profile across scenarios
+``aggregate.md``            the same as tables
 ``run.json``                how the last run went: command, provenance, machine, time
 ``errors.jsonl``            chunks whose controller raised (the run goes on)
 ``traces/``                 trajectories of the first episodes of each row (for plots)
@@ -42,6 +47,9 @@ __all__ = [
     "CONFIG",
     "SUMMARY_JSON",
     "SUMMARY_MD",
+    "MARL_EVAL",
+    "AGGREGATE_JSON",
+    "AGGREGATE_MD",
     "RUN",
     "ERRORS",
     "TRACES",
@@ -63,6 +71,9 @@ REJECTED = "episodes.rejected.jsonl"
 CONFIG = "config.json"
 SUMMARY_JSON = "summary.json"
 SUMMARY_MD = "summary.md"
+MARL_EVAL = "marl_eval.json"
+AGGREGATE_JSON = "aggregate.json"
+AGGREGATE_MD = "aggregate.md"
 RUN = "run.json"
 ERRORS = "errors.jsonl"
 TRACES = "traces"
@@ -72,7 +83,7 @@ LOCK = ".formation-bench.lock"
 MARKER = ".formation-bench"
 LAYOUT_VERSION = 1
 """Version of this layout, written in the marker (a later layout raises it)."""
-FIGURE_STEMS = ("rates", "min_distance", "time_to_formation")
+FIGURE_STEMS = ("rates", "min_distance", "time_to_formation", "performance_profile")
 """Figures in ``plots/``: ``<stem>.png``, or pages ``<stem>_<k>.png``."""
 TRACE_KEYS = (
     "time_s",
@@ -88,7 +99,18 @@ MAX_LABEL_BYTES = 120
 """Longest controller label (UTF-8 bytes of its file-name form): every file name
 built from it stays under the 255 bytes that file systems allow."""
 
-_RESULT_FILES = (EPISODES, REJECTED, CONFIG, SUMMARY_JSON, SUMMARY_MD, RUN, ERRORS)
+_RESULT_FILES = (
+    EPISODES,
+    REJECTED,
+    CONFIG,
+    SUMMARY_JSON,
+    SUMMARY_MD,
+    MARL_EVAL,
+    AGGREGATE_JSON,
+    AGGREGATE_MD,
+    RUN,
+    ERRORS,
+)
 # Names the benchmark gives traces and figures: only these are ever removed.
 _TRACE_NAME = re.compile(r".+__.+__\d{4,}\.npz")
 _FIGURE_NAME = re.compile(rf"(?:{'|'.join(FIGURE_STEMS)})(?:_\d+)?\.png")
