@@ -1,0 +1,4 @@
+# BenchMARL task formation_env/line: Four robots in a line, spacing d, path graph.
+# Keys are formation_env keyword arguments (formation_env.EnvConfig); the task's
+# name is its scenario. Override one with task.<key>=<value> on the command line.
+max_cycles: 2000
