@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 import formation_env.kernel as kernel
+from formation_env.dynamics._common import R_UNSAFE
 from formation_env.metrics import (
     LIVELOCK_ERROR,
     LIVELOCK_SPEED,
@@ -94,6 +95,22 @@ class EpisodeStats:
         first = np.take_along_axis(recent[..., 1], (window - 1)[:, None], axis=1)[:, 0]
         return speed, errors.max(axis=1), first, recent[:, 0, 1]
 
+    def _per_robot(self, envs: np.ndarray) -> dict[str, np.ndarray]:
+        """The per-robot rates of GCBF+ (safe, finished, both), mean over robots.
+
+        A robot is unsafe once it came closer than the violation distance to another
+        front point or touched a robot or a disc (the kernel's ``R_UNSAFE`` flag);
+        it finished when its own formation error is at most ``0.05 d`` at the end.
+        """
+        core = self.core
+        safe = core._rs[envs, :, R_UNSAFE] == 0.0
+        finished = core._agent_out[envs, :, 0] <= SUCCESS_TOLERANCE * core.task.d
+        return {
+            "safe_rate": safe.mean(axis=1),
+            "finish_rate": finished.mean(axis=1),
+            "robot_success_rate": (safe & finished).mean(axis=1),
+        }
+
     def finish(self, envs: np.ndarray) -> dict[str, np.ndarray]:
         """Metrics of the episodes ending in ``envs``, as ``(num_envs,)`` arrays.
 
@@ -122,6 +139,7 @@ class EpisodeStats:
             "trapped": trapped,
             "livelock": livelock,
             "min_distance_ratio": acc[:, kernel.A_MIN_RATIO],
+            **self._per_robot(envs),
             "final_error_m": final_error,
             "time_to_formation_s": np.where(
                 success, (acc[:, kernel.A_LAST_BAD] + 1) * dt, np.nan

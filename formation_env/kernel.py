@@ -47,6 +47,7 @@ from formation_env.dynamics._common import (
     R_SIN,
     R_U,
     R_U_PREV,
+    R_UNSAFE,
 )
 
 __all__ = ["task_serial", "task_parallel", "task_params", "first_nonfinite"]
@@ -330,6 +331,7 @@ def _accumulate(b, rs, agent_out, env_out, tp, t, acc, ring, mean_reward):
         rs[b, i, R_U_PREV], rs[b, i, R_U_PREV + 1] = ux, uy
         rs[b, i, R_ALPHA_PREV] = rs[b, i, R_ALPHA]
         rs[b, i, R_ALPHA_PREV + 1] = rs[b, i, R_ALPHA + 1]
+        rs[b, i, R_UNSAFE] = max(rs[b, i, R_UNSAFE], _unsafe(b, i, agent_out, tp))
     step = t[b] + 1
     t[b] = step
     terminated = (tp[T_TERM_COLLISION] != 0.0 and env_out[b, M_COLLISION] != 0.0) or (
@@ -380,6 +382,17 @@ def _start(b, rs, agent_out, env_out, tp, t, acc, ring):
         rs[b, i, R_ALPHA_PREV] = rs[b, i, R_ALPHA]
         rs[b, i, R_ALPHA_PREV + 1] = rs[b, i, R_ALPHA + 1]
         rs[b, i, R_U_PREV], rs[b, i, R_U_PREV + 1] = 0.0, 0.0
+        rs[b, i, R_UNSAFE] = _unsafe(b, i, agent_out, tp)
+
+
+@njit(**INLINE)
+def _unsafe(b, i, agent_out, tp):
+    """1 when robot ``i`` is unsafe at this instant: another front point closer than
+    the violation distance (0.98 d, as ``violation``), or its body touching a robot
+    or an obstacle (GCBF+'s "unsafe", per robot)."""
+    if agent_out[b, i, 1] < tp[T_VIOLATION] or agent_out[b, i, 2] != 0.0:
+        return 1.0
+    return 0.0
 
 
 @njit(**INLINE)

@@ -64,9 +64,10 @@ LIVELOCK_ERROR = 2.0
 """Livelock needs the formation error to stay below this times ``d`` over the whole
 tail: the team moves as a bounded, nearly formed group, not apart."""
 
-AGGREGATES = ("rate", "median", "min", "max", "median_success", None)
+AGGREGATES = ("rate", "mean", "median", "min", "max", "median_success", None)
 """How the benchmark aggregates a metric over a row's episodes: the fraction of
-episodes where it holds (``rate``, with a Wilson 95 % interval), the median, the
+episodes where it holds (``rate``, with a Wilson 95 % interval), the mean (of a
+per-episode fraction, such as the per-robot rates), the median, the
 worst (``min`` or ``max``), the median over successful episodes (``None`` if there is
 none), or not at all (``None``)."""
 ACCUMULATORS = ("any", "min", "max", "sum", "mean", "last")
@@ -176,6 +177,27 @@ _BUILTIN = (
         "",
         "min",
         "min",
+    ),
+    Metric(
+        "safe_rate",
+        "fraction of robots never unsafe (closer than 0.98 d or touching)",
+        "",
+        "mean",
+        "min",
+    ),
+    Metric(
+        "finish_rate",
+        "fraction of robots with their own error <= 0.05 d at the end",
+        "",
+        "mean",
+        "last",
+    ),
+    Metric(
+        "robot_success_rate",
+        "fraction of robots both safe and finished",
+        "",
+        "mean",
+        "last",
     ),
     Metric("final_error_m", "formation error at the end", "m", "median", "last"),
     Metric(

@@ -20,6 +20,7 @@ sorted by episode, so they do not depend on the order episodes arrived in.
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -37,6 +38,7 @@ __all__ = [
     "wilson_interval",
     "summary_row",
     "markdown_table",
+    "terminal_table",
     "without_timing",
 ]
 
@@ -138,7 +140,7 @@ def metric_fields(
     values = _finite(r.get(metric.name) for r in records)
     if not values:
         return {key: None}
-    reduce = {"min": min, "max": max}.get(how)
+    reduce = {"min": min, "max": max, "mean": lambda v: float(np.mean(v))}.get(how)
     return {key: reduce(values) if reduce else float(np.median(values))}
 
 
@@ -209,6 +211,9 @@ _DISPLAY = {
     "chattering": ("chattering [1/s]", 1.0, 2),
     "path_length_m": ("path [m]", 1.0, 3),
     "steps_per_s": ("steps/s [1/s]", 1.0, 0),
+    "safe_rate": ("robots safe [%]", 100.0, 1),
+    "finish_rate": ("robots finished [%]", 100.0, 1),
+    "robot_success_rate": ("robot success [%]", 100.0, 1),
 }
 
 
@@ -327,3 +332,95 @@ def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
         lines += ["", "Notes:", ""]
         lines += [f"- {text}" for text in notes]
     return "\n".join(lines) + "\n"
+
+
+TERMINAL_WIDTH = 100
+"""Widest line of :func:`terminal_table` by default [characters]."""
+
+
+def _success_cell(row: Mapping[str, Any] | None) -> str:
+    if row is None or row["status"] == "unavailable":
+        return "n/a"
+    if row["episodes"] == 0 or row.get("success_rate") is None:
+        return "failed"
+    mark = "!" if row["status"] == "failed" else ""
+    return f"{100 * row['success_rate']:.0f}{mark}"
+
+
+def _column_blocks(widths: Sequence[int], room: int) -> list[list[int]]:
+    """Indices of the controller columns, packed into blocks ``room`` wide."""
+    blocks: list[list[int]] = [[]]
+    used = 0
+    for i, width in enumerate(widths):
+        if blocks[-1] and used + 2 + width > room:
+            blocks.append([])
+            used = 0
+        blocks[-1].append(i)
+        used += 2 + width
+    return blocks
+
+
+def terminal_table(
+    rows: Sequence[Mapping[str, Any]], width: int = TERMINAL_WIDTH
+) -> str:
+    """The success rates as aligned plain text, no line wider than ``width``.
+
+    Scenarios down, controllers across; when the controllers do not fit one line,
+    they continue in further blocks under the same scenario column, so no line wraps.
+    A name longer than a whole line is shortened (``..``) and given in full below.
+    The Wilson intervals and every other metric stay in ``summary.md``
+    (:func:`markdown_table`).
+
+    Args:
+        rows: summary rows (``summary.json``'s ``"rows"``).
+        width: the widest line allowed [characters], at least 40.
+
+    Returns:
+        The table, lines joined by newlines; cells are success rates in percent,
+        ``n/a`` (not available), ``failed`` (no episode), ``!`` (some chunks failed).
+
+    Raises:
+        ValueError: for a ``width`` under 40.
+    """
+    if width < 40:
+        raise ValueError(f"terminal_table needs width >= 40 characters, got {width=}")
+    controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+    by_key = {(r["controller"], r["scenario"]): r for r in rows}
+    left = max([len("scenario"), *(len(s) for s in scenarios)])
+    lead = left + len("    n  episodes")
+    room = width - lead
+    starred = {r["controller"] for r in rows if r.get("privileged")}
+    names, cut = [], []
+    for label in controllers:
+        name = label + ("*" if label in starred else "")
+        if len(name) + 2 > room:
+            short = name[: room - 4] + ".."
+            cut.append(f"{short} is {name}")
+            name = short
+        names.append(name)
+    cells = {
+        (c, s): _success_cell(by_key.get((c, s))) for c in controllers for s in scenarios
+    }
+    widths = [max(len(name), 6) for name in names]
+    lines = [
+        "Success rate [%] (intervals and every metric: summary.md)"[:width],
+    ]
+    for block in _column_blocks(widths, room):
+        header = f"{'scenario':<{left}}    n  episodes"
+        header += "".join(f"  {names[i]:>{widths[i]}}" for i in block)
+        lines += ["", header]
+        for scenario in scenarios:
+            mine = [r for r in rows if r["scenario"] == scenario]
+            episodes = max(r["episodes"] for r in mine)
+            line = f"{scenario:<{left}} {mine[0]['n_agents']:>4d} {episodes:>9d}"
+            line += "".join(
+                f"  {cells[(controllers[i], scenario)]:>{widths[i]}}" for i in block
+            )
+            lines.append(line)
+    notes = list(cut)
+    if starred:
+        notes.append("*: privileged, reads more than its own robot's observation")
+    if notes:
+        lines += [""] + [textwrap.fill(n, width, break_on_hyphens=False) for n in notes]
+    return "\n".join(lines)

@@ -36,6 +36,7 @@ __all__ = [
     "R_U_PREV",
     "R_MEAS",
     "R_APPLIED",
+    "R_UNSAFE",
     "R_SIZE",
     "EXACT",
     "EULER",
@@ -45,7 +46,8 @@ __all__ = [
 # Columns of the per-robot state ``rs`` (B, n, R_SIZE) that the dynamics kernels and
 # the task kernel share: heading cos/sin, front point and its previous value, the
 # previous step's error, the commanded front-point velocity u and its previous
-# value, the measured front point and heading, and the applied commands.
+# value, the measured front point and heading, the applied commands, and whether the
+# robot has been unsafe in this episode (the task kernel's; dynamics never touch it).
 R_COS, R_SIN = 0, 1
 R_ALPHA = 2  # x, y
 R_ALPHA_PREV = 4  # x, y
@@ -54,7 +56,8 @@ R_U = 7  # x, y [m/s]
 R_U_PREV = 9  # x, y
 R_MEAS = 11  # x, y, cos, sin
 R_APPLIED = 15  # v, omega, right, left
-R_SIZE = 19
+R_UNSAFE = 19  # 1 once the robot came closer than 0.98 d or touched anything
+R_SIZE = 20
 
 EXACT, EULER, RK4 = 0, 1, 2
 """Integrator codes (the order of ``formation_env.kinematics.INTEGRATORS``)."""
