@@ -102,3 +102,27 @@ class WithModel(Proportional):
     def __init__(self, env_or_task, model: str = "", **kwargs) -> None:
         super().__init__(env_or_task, **kwargs)
         self.params = {**self.params, "model": model}
+
+
+class Segfaulting(Proportional):
+    """Dies of a segmentation fault (SIGSEGV) on its first step, as native code may."""
+
+    name = "segfaulting"
+
+    def act_batch(self, observations: np.ndarray) -> np.ndarray:
+        import os
+        import signal
+
+        os.kill(os.getpid(), signal.SIGSEGV)
+        return super().act_batch(observations)
+
+
+class Exiting(Proportional):
+    """Calls ``sys.exit(3)`` on its first step."""
+
+    name = "exiting"
+
+    def act_batch(self, observations: np.ndarray) -> np.ndarray:
+        import sys
+
+        sys.exit(3)
