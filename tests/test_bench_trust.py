@@ -220,7 +220,10 @@ def test_system_exit_in_a_controller_fails_its_row_only(tmp_path):
 # ------------------------------------------------------------- episodes.jsonl (8)
 BAD_LINES = [
     b"[" * 100_000 + b"]" * 100_000,
-    b'{"controller": "p", "scenario": "pair", "episode": 0, "x": ' + b"[" * 50_000 + b"]" * 50_000 + b"}",  # fmt: skip
+    b'{"controller": "p", "scenario": "pair", "episode": 0, "x": '
+    + b"[" * 50_000
+    + b"]" * 50_000
+    + b"}",  # fmt: skip
     b'{"controller": "p", "scenario": "pair", "episode": 1' + b"0" * 5000 + b"}",
     b'{"controller": "p", "scenario": "pair", "episode": 0, "seed": 0, "success": "yes"}',  # fmt: skip
     b'{"controller": "p", "scenario": "pair", "episode": 0, "seed": 0, "final_error_m": 1e999}',  # fmt: skip

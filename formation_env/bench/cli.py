@@ -33,6 +33,7 @@ from formation_env.bench.config import (
     parse_assignment,
     parse_controller,
 )
+from formation_env.bench.layout import MARKER, RESULT_FILES
 
 __all__ = ["main", "build_parser"]
 
@@ -134,25 +135,36 @@ def _what_arguments(what: argparse._ArgumentGroup) -> None:
 
 def _how_arguments(how: argparse._ArgumentGroup) -> None:
     how.add_argument(
-        "--out", default="bench-results", help="output folder (default bench-results/)"
+        "--out",
+        default="bench-results",
+        help=f"output folder (default bench-results/); a missing or empty one is "
+        f"created and marked as a results folder (a {MARKER} file)",
     )
     how.add_argument(
         "--workers",
         type=int,
         metavar="N",
-        help=f"local worker processes (default: the cores, here {default_workers()})",
+        help=f"local worker processes (default: the cores, here {default_workers()}); "
+        f"even with 1, controllers run in a worker process, so one that crashes "
+        f"(segfault, exit) fails its rows and the others go on",
     )
     how.add_argument(
         "--resume",
         action="store_true",
-        help="keep the episodes already in --out and run only the missing ones "
-        "(each record is checked against the recorded settings)",
+        help=f"keep the episodes already in --out and run only the missing ones; "
+        f"each record is checked against the recorded settings and the SHA-256 of "
+        f"every model file. Only in a folder formation-bench created (it holds a "
+        f"{MARKER} marker), or a results folder of an older formation-bench "
+        f"(run.json and episodes.jsonl, no marker), which is then marked",
     )
     how.add_argument(
         "--overwrite",
         action="store_true",
-        help="replace the results of an earlier run in --out (a non-empty --out is "
-        "refused without --resume or --overwrite)",
+        help=f"replace the results of an earlier run in --out, only in a folder that "
+        f"holds the {MARKER} marker. Removed: {', '.join(RESULT_FILES)}, "
+        f"traces/*__*__NNNN.npz, the figures in plots/ and their temporary "
+        f"files; every other file stays. A non-empty --out without the marker is "
+        f"refused with or without --resume/--overwrite, and nothing in it changes",
     )
     how.add_argument(
         "--backend",
@@ -304,9 +316,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``formation-bench``.
 
     Returns:
-        The exit status: 0 when the run finished with at least one row that ran, 1
-        when every row failed or was unavailable, 2 for bad options or an unusable
-        ``--out`` (nothing run), 130 when interrupted.
+        The exit status: 0 when the run finished with at least one row that ran (a
+        controller that raised or crashed its worker process, even with
+        ``--workers 1``, is a failed row), 1 when every row failed or was
+        unavailable, 2 for bad options or an unusable or refused ``--out`` (nothing
+        run, nothing in it changed), 130 when interrupted.
     """
     # Learned controllers load torch lazily; in this process it would otherwise start a
     # thread per core, and their small MLPs run about 3x faster on one (the worker

@@ -299,9 +299,7 @@ class BenchConfig:
         """What must match for ``--resume`` to reuse recorded episodes."""
         return {"seed": self.seed, "batch_size": self.batch_size, "env": self.env}
 
-    def row_id(
-        self, label: str, scenario: str, models: Sequence[str] = ()
-    ) -> str:
+    def row_id(self, label: str, scenario: str, models: Sequence[str] = ()) -> str:
         """A fingerprint of everything that decides the episodes of one row.
 
         Each ``episodes.jsonl`` record carries it as ``config_id``, so that

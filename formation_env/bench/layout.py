@@ -57,6 +57,7 @@ __all__ = [
     "VIDEOS",
     "LOCK",
     "MARKER",
+    "RESULT_FILES",
     "LAYOUT_VERSION",
     "FIGURE_STEMS",
     "TRACE_KEYS",
@@ -99,7 +100,7 @@ MAX_LABEL_BYTES = 120
 """Longest controller label (UTF-8 bytes of its file-name form): every file name
 built from it stays under the 255 bytes that file systems allow."""
 
-_RESULT_FILES = (
+RESULT_FILES = (
     EPISODES,
     REJECTED,
     CONFIG,
@@ -223,7 +224,9 @@ class Layout:
 
     def marker_text(self) -> str:
         """The content of a new marker file."""
-        return json.dumps({"formation_bench": "results", "layout": LAYOUT_VERSION}) + "\n"
+        return (
+            json.dumps({"formation_bench": "results", "layout": LAYOUT_VERSION}) + "\n"
+        )
 
     def marker_problem(self) -> str | None:
         """Why the marker is not a valid one of this layout (``None``: it is)."""
@@ -319,7 +322,7 @@ class Layout:
         traces and figures by the names the benchmark gives them. Anything else in the
         folder (a file of yours, ``videos/``) stays.
         """
-        files = [self.root / name for name in _RESULT_FILES]
+        files = [self.root / name for name in RESULT_FILES]
         files += self._owned(self.traces, _TRACE_NAME)
         files += self._owned(self.plots, _FIGURE_NAME)
         files += self._owned(self.plots / "trajectories", re.compile(r".+\.png"))
@@ -332,7 +335,7 @@ class Layout:
         a ``NAME`` of this layout count, so a file of yours named like one stays.
         """
         wanted = [
-            (self.root, lambda n: n in _RESULT_FILES),
+            (self.root, lambda n: n in RESULT_FILES),
             (self.traces, _TRACE_NAME.fullmatch),
             (self.plots, _FIGURE_NAME.fullmatch),
             (self.plots / "trajectories", lambda n: n.endswith(".png")),
