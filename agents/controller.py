@@ -8,27 +8,22 @@ is one row), deterministically (the mean action, clipped to ``[-1, 1]``). The di
 class.
 
 A model is a pair of files written by ``formation-train``: ``<name>.zip`` (the SB3
-model) and ``<name>.json`` beside it (algorithm, the task it was made for, residual
-base and bound, the SHA-256 of the zip, training config and evaluation).
-
-Models on the k-nearest observation (metadata ``observation: {"kind": "k_nearest",
-"k": K}``, format 3) are not tied to a team size: one model lists the ``scenarios`` it
-covers, its ``task`` record holds what it depends on besides the scenario (dynamics,
-action type, ``dt``, ``u_max``, ``d``, ``ell``), and it acts on an env with the full
-observation (it computes its k-nearest input from it, and a residual model's base
-reads the full one) or, plain models only, on an env built with
-``observation="k_nearest"`` and the same ``k_neighbours``.
+model) and ``<name>.json`` beside it, its metadata (algorithm, the task it was made
+for, residual base and bound, the SHA-256 of the zip, training config and evaluation).
+The metadata's schema, and its reading and writing, are :mod:`agents.model_file`.
 
 What loading checks, each failure a :class:`ModelLoadError` naming the file and fix:
 
-- the metadata: a known ``algo`` and the fields it needs (a residual model names its
-  base controller and every base parameter);
+- the metadata: the schema of :mod:`agents.model_file` (only its fields, each of its
+  type and bounds); a residual model's base controller is an installed name (never
+  ``module:attr``) given only the parameters it declares;
 - the zip's SHA-256 against the metadata's ``sha256`` (a torn, truncated or swapped
   file);
 - the task: the metadata's ``task`` record (scenario, team size, observation layout,
   dynamics, action type, ``dt``, ``u_max``, ``d``, front-point offset) against the env
   being controlled; ``check_task=False`` overrides it, with a warning;
-- the weights: they must fit the network the metadata describes, and be finite.
+- the weights: they must fit the network the metadata describes (every tensor's shape
+  is compared before the network is built, and widths are bounded), and be finite.
 
 Safe loading. An SB3 zip stores parts of the model with cloudpickle, and unpickling
 can execute arbitrary code. By default (``safe=True``) nothing is unpickled: the policy
@@ -56,6 +51,19 @@ from typing import Any
 
 import numpy as np
 
+from agents.model_file import (
+    FAMILY_KEYS,
+    FIX,
+    FORMAT,
+    ModelLoadError,
+    NoPretrainedModel,
+    check_metadata,
+    knn_obstacle_slots,
+    knn_slots,
+    metadata_path,
+    read_metadata,
+    task_record,
+)
 from agents.residual import BASE_DIM, augment, compose, make_base
 from agents.runstate import sha256_file
 from formation_env.neighbours import knn_layout, knn_observation
@@ -69,86 +77,25 @@ __all__ = [
     "load_model",
     "metadata_path",
     "task_record",
+    "FAMILY_KEYS",
     "FORMAT",
+    "knn_slots",
+    "knn_obstacle_slots",
 ]
-
-FORMAT = 3
-"""Version of the ``.json`` metadata written beside each model (3 adds k-nearest
-models: ``observation``, ``scenarios``; 2 adds ``task`` and ``sha256``; 1 and 2 are
-still read)."""
-
-FAMILY_KEYS = ("dynamics", "action_type", "dt", "u_max", "d", "ell")
-"""What a k-nearest model's ``task`` record holds (it is not tied to a scenario)."""
-
-ALGOS = ("ppo", "residual_ppo")
-
-_FIX = (
-    "train one with `formation-train --scenario <name> --algo <ppo|residual_ppo>` (it "
-    "writes model.zip and model.json into the run folder) or pass "
-    "model=<path to such a .zip>"
-)
+"""The metadata's names are defined in :mod:`agents.model_file` and importable from
+here as before."""
 
 
-class ModelLoadError(ValueError):
-    """A model file is missing, corrupt, or does not fit the task."""
+MAX_WIDTH = 4_096
+"""Widest layer (``net_arch`` or features per slot) the safe loader builds."""
 
+MAX_LAYERS = 16
+"""Most hidden layers per network the safe loader builds."""
 
-class NoPretrainedModel(ModelLoadError, LookupError):
-    """No model ships for this scenario.
-
-    A ``LookupError`` too, so the benchmark lists the controller as not available for
-    the scenario instead of failed.
-    """
-
-
-def metadata_path(model_path: str | os.PathLike) -> Path:
-    """The ``.json`` metadata file that belongs to a model ``.zip``."""
-    return Path(model_path).with_suffix(".json")
-
-
-def task_record(task: Any) -> dict[str, Any]:
-    """What a model depends on in a task (JSON), compared on loading.
-
-    Args:
-        task: a ``TaskInfo``.
-
-    Returns:
-        scenario, team size, observation size and layout (``name: [start, stop]``),
-        dynamics, action type, ``dt`` [s], ``u_max`` [m/s], ``d`` [m], ``ell`` [m].
-    """
-    layout = getattr(task, "layout", None)
-    slices = getattr(layout, "slices", {}) or {}
-    return {
-        "scenario": task.scenario,
-        "n_agents": int(task.n_agents),
-        "obs_dim": int(task.obs_dim),
-        "obs_layout": {name: [s.start, s.stop] for name, s in slices.items()},
-        "dynamics": task.dynamics,
-        "action_type": task.action_type,
-        "dt": float(task.dt),
-        "u_max": float(task.u_max),
-        "d": float(task.d),
-        "ell": float(task.ell),
-    }
-
+MAX_MEMBER_BYTES = {"data": 4 * 2**20, "policy.pth": 256 * 2**20}
+"""Largest uncompressed zip members read [bytes] (a zip bomb stops here)."""
 
 _UNITS = {"dt": " s", "u_max": " m/s", "d": " m", "ell": " m"}
-
-
-def knn_slots(metadata: dict[str, Any]) -> int | None:
-    """The neighbour slots ``K`` of a k-nearest model, ``None`` for a full-layout one."""
-    obs = metadata.get("observation")
-    if isinstance(obs, dict) and obs.get("kind") == "k_nearest":
-        return obs.get("k")
-    return None
-
-
-def knn_obstacle_slots(metadata: dict[str, Any]) -> int:
-    """The obstacle slots a k-nearest model reads (0: none, or a full-layout model)."""
-    obs = metadata.get("observation")
-    if isinstance(obs, dict) and obs.get("kind") == "k_nearest":
-        return int(obs.get("obstacles") or 0)
-    return 0
 
 
 def _task_differences(saved: dict[str, Any], current: dict[str, Any]) -> list[str]:
@@ -168,50 +115,6 @@ def _task_differences(saved: dict[str, Any], current: dict[str, Any]) -> list[st
             else:
                 out.append(f"{key} {theirs!r}{unit} (model) vs {mine!r}{unit} (env)")
     return out
-
-
-def _check_metadata(metadata: Any, source: str) -> dict[str, Any]:
-    """Refuse metadata that cannot describe a formation-train model."""
-
-    def bad(why: str) -> ModelLoadError:
-        return ModelLoadError(
-            f"model metadata {source} {why}; the file is corrupt or not written by "
-            f"formation-train; restore it or {_FIX}"
-        )
-
-    if not isinstance(metadata, dict) or "algo" not in metadata:
-        raise bad("is not a formation-train metadata object (no 'algo' key)")
-    if metadata["algo"] not in ALGOS:
-        raise bad(f"names algo {metadata['algo']!r}, not one of {list(ALGOS)}")
-    knn = metadata.get("observation")
-    if knn is not None:
-        k = knn.get("k") if isinstance(knn, dict) else None
-        if not isinstance(knn, dict) or knn.get("kind") != "k_nearest":
-            raise bad(
-                f"has observation = {knn!r}; need {{'kind': 'k_nearest', 'k': K}}"
-            )
-        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-            raise bad(f"has observation.k = {k!r}, not a positive integer")
-        if not isinstance(metadata.get("scenarios"), list):
-            raise bad("has no list of the scenarios it covers ('scenarios')")
-    for key in ("obs_dim",) if knn is not None else ("n_agents", "obs_dim"):
-        value = metadata.get(key)
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise bad(f"has {key} = {value!r}, not a positive integer")
-    if metadata["algo"] == "residual_ppo":
-        scale = metadata.get("residual_scale")
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)):
-            raise bad(f"has residual_scale = {scale!r}; a residual model needs a bound")
-        if not (math.isfinite(scale) and scale > 0):
-            raise bad(f"has residual_scale = {scale!r}; it must be finite and > 0")
-        if not isinstance(metadata.get("base"), str):
-            raise bad(f"has base = {metadata.get('base')!r}; name a controller")
-        if not isinstance(metadata.get("base_params"), dict):
-            raise bad(f"has base_params = {metadata.get('base_params')!r}; need a dict")
-    task = metadata.get("task")
-    if task is not None and not isinstance(task, dict):
-        raise bad(f"has task = {task!r}; need a dict")
-    return metadata
 
 
 class SafePolicyModel:
@@ -246,18 +149,74 @@ def _readable(data: dict[str, Any], key: str, field: str) -> str:
     return str(entry[field])
 
 
-def _safe_policy(path: Path, metadata: dict[str, Any], device: str) -> SafePolicyModel:
-    """Rebuild the policy from readable fields and load its tensors only."""
-    import torch
-    from gymnasium import spaces
-    from stable_baselines3.common.policies import ActorCriticPolicy
-    from torch import nn
+def _member(archive: zipfile.ZipFile, name: str) -> bytes:
+    """A zip member, refused before reading if it unpacks larger than its bound."""
+    size = archive.getinfo(name).file_size
+    if size > MAX_MEMBER_BYTES[name]:
+        raise ValueError(
+            f"its {name} unpacks to {size} bytes, more than the {MAX_MEMBER_BYTES[name]} "
+            f"a formation-train model holds"
+        )
+    return archive.read(name)
 
+
+def _hidden(net_arch: Any) -> tuple[list[int], list[int]]:
+    """The policy and value layer widths of a ``net_arch``, each bounded."""
+    if isinstance(net_arch, dict) and set(net_arch) == {"pi", "vf"}:
+        pi, vf = net_arch["pi"], net_arch["vf"]
+    else:
+        pi = vf = net_arch
+    for widths in (pi, vf):
+        ok = isinstance(widths, list) and len(widths) <= MAX_LAYERS
+        if not ok or not all(
+            type(w) is int and 1 <= w <= MAX_WIDTH for w in widths
+        ):
+            raise ValueError(
+                f"its net_arch {net_arch!r} is not at most {MAX_LAYERS} layers of 1 to "
+                f"{MAX_WIDTH} units; not a formation-train network"
+            )
+    return pi, vf
+
+
+def _expected_shapes(
+    extractor: Any, pi: list[int], vf: list[int]
+) -> dict[str, tuple[int, ...]]:
+    """Every tensor of SB3's ``ActorCriticPolicy`` with these parts, by name."""
+    shapes = {"log_std": (2,)}
+    for prefix in ("features_extractor", "pi_features_extractor", "vf_features_extractor"):
+        for name, tensor in extractor.state_dict().items():
+            shapes[f"{prefix}.{name}"] = tuple(tensor.shape)
+    for net, widths in (("policy_net", pi), ("value_net", vf)):
+        inputs = extractor.features_dim
+        for i, width in enumerate(widths):  # Linear, Tanh, Linear, Tanh, ...
+            shapes[f"mlp_extractor.{net}.{2 * i}.weight"] = (width, inputs)
+            shapes[f"mlp_extractor.{net}.{2 * i}.bias"] = (width,)
+            inputs = width
+    last_pi = pi[-1] if pi else extractor.features_dim
+    last_vf = vf[-1] if vf else extractor.features_dim
+    shapes |= {"action_net.weight": (2, last_pi), "action_net.bias": (2,)}
+    shapes |= {"value_net.weight": (1, last_vf), "value_net.bias": (1,)}
+    return shapes
+
+
+def _compare_shapes(state: Any, expected: dict[str, tuple[int, ...]]) -> None:
+    if not isinstance(state, dict):
+        raise ValueError("its policy.pth is not a dict of tensors")
+    for name in sorted(set(state) | set(expected)):
+        have = getattr(state.get(name), "shape", None)
+        have = None if have is None else tuple(have)
+        if have != expected.get(name):
+            raise ValueError(
+                f"its tensor {name} has shape {have}, but the network its data and "
+                f"metadata describe needs {expected.get(name)}; the metadata does not "
+                f"belong to this model"
+            )
+
+
+def _network_kwargs(data: dict[str, Any], metadata: dict[str, Any]) -> tuple:
+    """The extractor class and kwargs and the hidden widths, checked, nothing built."""
     from agents.features import FormationFeatures, NeighbourSetFeatures
 
-    with zipfile.ZipFile(path) as archive:
-        data = json.loads(archive.read("data"))
-        weights = archive.read("policy.pth")
     kwargs = ast.literal_eval(
         _readable(data, "policy_kwargs", "features_extractor_kwargs")
     )
@@ -271,10 +230,12 @@ def _safe_policy(path: Path, metadata: dict[str, Any], device: str) -> SafePolic
             f"network ({extractor}, {activation}) is not formation-train's; load it "
             f"with safe=False only if you trust the file"
         )
-    residual = metadata["algo"] == "residual_ppo"
-    extra = BASE_DIM if residual else 0
+    extra = BASE_DIM if metadata["algo"] == "residual_ppo" else 0
     if k is not None:
-        expected = {"k": k, "extra": extra, "width": kwargs.get("width")}
+        width = kwargs.get("width") if isinstance(kwargs, dict) else None
+        if type(width) is not int or not 1 <= width <= MAX_WIDTH:
+            raise ValueError(f"its features width {width!r} is not 1 to {MAX_WIDTH}")
+        expected = {"k": k, "extra": extra, "width": width}
         if knn_obstacle_slots(metadata):
             expected["obstacles"] = knn_obstacle_slots(metadata)
     else:
@@ -285,17 +246,40 @@ def _safe_policy(path: Path, metadata: dict[str, Any], device: str) -> SafePolic
             f"model for {metadata.get('n_agents')} robots (extra inputs {extra}); the "
             f"metadata does not belong to this model"
         )
-    dim = metadata["obs_dim"] + extra
+    return cls, kwargs, _hidden(net_arch)
+
+
+def _safe_policy(path: Path, metadata: dict[str, Any], device: str) -> SafePolicyModel:
+    """Rebuild the policy from readable fields and load its tensors only.
+
+    Sizes are checked before anything is built: the zip's members against their
+    bounds, the network's widths against :data:`MAX_WIDTH`, and every tensor's shape
+    against the network the metadata and the zip's data describe.
+    """
+    import torch
+    from gymnasium import spaces
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from torch import nn
+
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(_member(archive, "data"))
+        weights = _member(archive, "policy.pth")
+    cls, kwargs, (pi, vf) = _network_kwargs(data, metadata)
+    extra = BASE_DIM if metadata["algo"] == "residual_ppo" else 0
+    box = spaces.Box(-np.inf, np.inf, (metadata["obs_dim"] + extra,), np.float32)
+    state = torch.load(io.BytesIO(weights), map_location=device, weights_only=True)
+    # The extractor alone is small (its widths are bounded); the MLP is not built
+    # until every tensor's shape fits.
+    _compare_shapes(state, _expected_shapes(cls(box, **kwargs), pi, vf))
     policy = ActorCriticPolicy(
-        spaces.Box(-np.inf, np.inf, (dim,), np.float32),
+        box,
         spaces.Box(-1.0, 1.0, (2,), np.float32),
         lambda _: 0.0,
-        net_arch=net_arch,
+        net_arch={"pi": pi, "vf": vf},
         activation_fn=nn.Tanh,
         features_extractor_class=cls,
         features_extractor_kwargs=kwargs,
     )
-    state = torch.load(io.BytesIO(weights), map_location=device, weights_only=True)
     policy.load_state_dict(state, strict=True)
     policy.to(device)
     policy.set_training_mode(False)
@@ -307,7 +291,7 @@ def _check_finite(model: Any, path: Path) -> None:
         if tensor.is_floating_point() and not bool(tensor.isfinite().all()):
             raise ModelLoadError(
                 f"model {path} holds NaN or inf weights ({name}); the training "
-                f"diverged or the file is corrupt; use another checkpoint or {_FIX}"
+                f"diverged or the file is corrupt; use another checkpoint or {FIX}"
             )
 
 
@@ -334,27 +318,15 @@ def load_model(
     if path.suffix != ".zip" and path.with_suffix(".zip").exists():
         path = path.with_suffix(".zip")
     if not path.is_file():
-        raise ModelLoadError(f"no model file at {path}; {_FIX}")
+        raise ModelLoadError(f"no model file at {path}; {FIX}")
     meta_file = metadata_path(path)
-    if not meta_file.is_file():
-        raise ModelLoadError(
-            f"model {path} has no metadata file {meta_file} beside it (formation-train "
-            f"writes both); copy the .json that came with the model, or {_FIX}"
-        )
-    try:
-        metadata = json.loads(meta_file.read_text())
-    except (ValueError, OSError) as error:
-        raise ModelLoadError(
-            f"cannot read model metadata {meta_file}: {error}; the file is corrupt or "
-            f"not written by formation-train; restore it or {_FIX}"
-        ) from error
-    _check_metadata(metadata, str(meta_file))
+    metadata = read_metadata(path)
     expected = metadata.get("sha256")
     if expected is not None and sha256_file(path) != expected:
         raise ModelLoadError(
             f"model {path} does not match the SHA-256 in {meta_file.name} (torn, "
             f"truncated or replaced after the metadata was written); download or copy "
-            f"the pair again, or {_FIX}"
+            f"the pair again, or {FIX}"
         )
     try:
         if safe:
@@ -367,7 +339,7 @@ def load_model(
         raise ModelLoadError(
             f"cannot load model {path} ({type(error).__name__}: {error}); the file is "
             f"corrupt, truncated or not an SB3 PPO model of formation-train; download "
-            f"or copy it again, or {_FIX}"
+            f"or copy it again, or {FIX}"
         ) from error
     _check_finite(model, path)
     return model, metadata
@@ -412,7 +384,7 @@ class LearnedController(BatchController):
             path = None
             if metadata is None:
                 raise ValueError("pass metadata=... with an in-memory model")
-            _check_metadata(metadata, "(in memory)")
+            check_metadata(metadata, "(in memory)")
         self.model, self.metadata = model, metadata
         self.algo = metadata["algo"]
         self.residual = self.algo == "residual_ppo"
@@ -422,11 +394,7 @@ class LearnedController(BatchController):
         else:
             self._check_family(path or "(in memory)", check_task)
         self.residual_scale = float(metadata.get("residual_scale") or 0.0)
-        self.base = (
-            make_base(self.task, metadata["base"], **metadata["base_params"])
-            if self.residual
-            else None
-        )
+        self.base = self._make_base(path or "(in memory)") if self.residual else None
         self.obstacle_slots = knn_obstacle_slots(metadata)
         obs_dim = self.task.obs_dim
         if self.k_neighbours is not None:
@@ -449,18 +417,31 @@ class LearnedController(BatchController):
             "timesteps": metadata.get("timesteps"),
         }
 
+    def _make_base(self, source: str) -> BatchController:
+        """The residual's base controller, by the name in the metadata (data only)."""
+        from formation_env.policy import EntryPointError
+
+        metadata = self.metadata
+        try:
+            return make_base(self.task, metadata["base"], **metadata["base_params"])
+        except (ValueError, TypeError, EntryPointError) as error:
+            raise ModelLoadError(
+                f"model {source}: its base controller {metadata['base']!r} cannot be "
+                f"built ({type(error).__name__}: {error}); restore the metadata or "
+                f"{FIX}"
+            ) from error
+
     def _check_task(self, source: str, strict: bool) -> None:
         """Compare the model's task with the env's (legacy metadata: size, scenario)."""
         metadata, n = self.metadata, self.task.n_agents
-        if (
-            metadata.get("n_agents") != n
-            or metadata.get("obs_dim") != self.task.obs_dim
-        ):
+        if metadata.get("n_agents") != n:
             raise ModelLoadError(
                 f"model {source} was trained for {metadata.get('n_agents')} robots "
                 f"(scenario {metadata.get('scenario')!r}), this env has {n}; use a "
                 f"model trained for this scenario"
             )
+        if metadata.get("obs_dim") != self.task.obs_dim:
+            raise ModelLoadError(self._layout_mismatch(source))
         saved = metadata.get("task") or {"scenario": metadata.get("scenario")}
         differences = _task_differences(saved, task_record(self.task))
         if not differences:
@@ -473,6 +454,23 @@ class LearnedController(BatchController):
         if strict:
             raise ModelLoadError(message)
         warnings.warn(message, RuntimeWarning, stacklevel=3)
+
+    def _layout_mismatch(self, source: str) -> str:
+        """Why a full-observation model cannot read this env's observation."""
+        task, theirs = self.task, self.metadata.get("obs_dim")
+        kind = "full" if task.observe_others else "k_nearest"
+        fields = ", ".join(dict(task.layout.fields))
+        fix = (
+            "build the env with the full observation (drop observation='k_nearest')"
+            if kind == "k_nearest"
+            else "use a model trained for this env's observation (formation-train "
+            "--scenario ...)"
+        )
+        return (
+            f"model {source} reads the full observation of {theirs} entries per robot "
+            f"(scenario {self.metadata.get('scenario')!r}), but this env's "
+            f"observation is {kind} with {task.obs_dim} entries ({fields}); {fix}"
+        )
 
     def _check_family(self, source: str, strict: bool) -> None:
         """A k-nearest model: a covered scenario, the same family, a usable layout."""

@@ -19,8 +19,8 @@ The rollouts use each scenario's own settings (``dt = 0.01 s``, the benchmark's
 task), on seeds from :data:`DISTILL_SEED_BASE` (apart from every evaluation and
 training seed). PPO then trains on from the fitted policy; the result is a plain
 policy: no base controller runs at acting time. The teacher is a model file
-(``.zip``, e.g. a residual PPO model) or any controller name (``residual_ppo``: the
-shipped model of each scenario).
+(``.zip``, e.g. a residual PPO model, given with or without its suffix) or any
+controller name (``residual_ppo``: the shipped model of each scenario).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DISTILL_SEED_BASE", "STRIDE", "distill"]
+__all__ = ["DISTILL_SEED_BASE", "STRIDE", "distill", "teacher_file"]
 
 DISTILL_SEED_BASE = 5_000_000
 """First seed of the distillation rollouts (training starts at 1 000 000 + 10 000 x seed,
@@ -48,14 +48,30 @@ LEARNING_RATE = 1e-3
 """Adam step size of the fit."""
 
 
+def teacher_file(source: str) -> Any:
+    """The model ``.zip`` a ``--distill-from`` value names, or ``None`` for a name.
+
+    A path with or without its ``.zip`` suffix is a file (as for
+    :func:`agents.controller.load_model`); an installed controller name is a name
+    even where a file of that name lies beside.
+    """
+    from agents.model_file import model_zip
+    from formation_env.policy import available_controllers
+
+    if str(source).endswith(".zip"):
+        return model_zip(source)
+    return None if source in available_controllers() else model_zip(source)
+
+
 def _teacher(source: str, env: Any) -> Any:
     """The teacher controller of ``env``: a model file or a controller name."""
     from formation_env.policy import load_controller
 
-    if source.endswith(".zip"):
+    path = teacher_file(source)
+    if path is not None:
         from agents.controller import LearnedController
 
-        return LearnedController(env, source, check_task=False)
+        return LearnedController(env, path, check_task=False)
     return load_controller(source, env)
 
 
@@ -174,11 +190,12 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
     inputs = np.empty((0, policy.observation_space.shape[0]), np.float32)
     targets = np.empty((0, 2), np.float32)
     record: dict[str, Any] = {"teacher": cfg.distill_from, "rounds": []}
-    if str(cfg.distill_from).endswith(".zip"):
+    path = teacher_file(cfg.distill_from)
+    if path is not None:
         from agents.runstate import sha256_file
 
         # The file may be replaced later (a newer shipped model): keep which it was.
-        record["teacher_sha256"] = sha256_file(cfg.distill_from)
+        record["teacher_sha256"] = sha256_file(path)
     for round_ in range(cfg.distill_rounds + 1):
         x, y, success = _collect(cfg, model, meta, round_, teams)
         inputs, targets = np.concatenate([inputs, x]), np.concatenate([targets, y])

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.policy import BatchController, get_task, load_controller
+from formation_env.policy import BatchController, get_task, load_named
 
 __all__ = ["BASE_DIM", "augment", "compose", "make_base"]
 
@@ -32,15 +32,25 @@ def make_base(
 ) -> BatchController:
     """Build the base controller by its registered name (default: the paper's field).
 
+    The name and parameters come from a model's metadata too, so they are data: the
+    name resolves only among installed entry points (never ``module:attr``) and each
+    parameter must be one the controller declares, of its type
+    (:func:`formation_env.policy.load_named`).
+
     Args:
         env_or_task: an env of ``formation_env`` or its ``TaskInfo``.
-        name: a controller name of the ``formation_env.controllers`` group.
+        name: a controller name of the ``formation_env.controllers`` group (or a
+            combinator's ``"<prefix>:<rest>"``).
         **params: parameter overrides of that controller.
 
     Returns:
         The controller.
+
+    Raises:
+        ValueError: an unknown name, an undeclared parameter or a value of the wrong
+            type.
     """
-    return load_controller(name, get_task(env_or_task), **params)
+    return load_named(name, get_task(env_or_task), params)
 
 
 def augment(observations: np.ndarray, base_actions: np.ndarray) -> np.ndarray:

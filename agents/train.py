@@ -466,7 +466,7 @@ def _score(summary: dict[str, Any]) -> float:
 def _metadata(
     cfg: TrainConfig, task: Any, extra: dict[str, Any], base: Any = None
 ) -> dict[str, Any]:
-    from agents.controller import FORMAT
+    from agents.model_file import FORMAT
 
     residual = cfg.algo == "residual_ppo"
     return {
@@ -486,7 +486,7 @@ def _metadata(
 
 def _task_fields(cfg: TrainConfig, task: Any) -> dict[str, Any]:
     """What a model is checked against on loading (the task, or a k-nearest family)."""
-    from agents.controller import FAMILY_KEYS, task_record
+    from agents.model_file import FAMILY_KEYS, task_record
     from formation_env.neighbours import knn_layout
 
     if cfg.k_neighbours is None:
@@ -541,29 +541,38 @@ def _sha256(path: str | Path) -> str:
 def _load_init_weights(model: Any, path: str | Path, cfg: TrainConfig) -> None:
     """Copy the policy weights of the model file ``path`` into ``model``.
 
+    The file goes through the safe model loader (:func:`agents.controller.load_model`):
+    its metadata must fit the schema and its zip the metadata's hash, its weights must
+    be finite, and nothing is unpickled.
+
     Raises:
         FileNotFoundError: no such file.
-        ValueError: the file is not a model of ``cfg``'s scenario and algo (another
-            observation layout or network).
+        ValueError: the file fails the loader's checks
+            (:class:`agents.model_file.ModelLoadError`), or is not a model of
+            ``cfg``'s scenario and algo (another observation layout or network).
     """
-    import torch
+    from agents.controller import load_model
+    from agents.model_file import ModelLoadError
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"--init-from: no model file {path}")
     try:
-        # Tensors only (no unpickling of code), as the safe model loader does.
-        with zipfile.ZipFile(path) as archive:
-            weights = archive.read("policy.pth")
-        params = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
-        model.policy.load_state_dict(_widen(params, model.policy.state_dict()))
-    except (KeyError, RuntimeError, TypeError, zipfile.BadZipFile, OSError) as error:
+        saved, meta = load_model(path)
+    except ModelLoadError as error:
+        raise ModelLoadError(f"--init-from: {error}") from None
+    try:
+        if meta["algo"] != cfg.algo:
+            raise TypeError(f"it is a {meta['algo']} model")
+        fresh = model.policy.state_dict()
+        model.policy.load_state_dict(_widen(saved.policy.state_dict(), fresh))
+    except (KeyError, RuntimeError, TypeError) as error:
         raise ValueError(
             f"--init-from: {path} is not a {cfg.scenario} {cfg.algo} model with "
             f"net_arch {cfg.net_arch}: {error}"
         ) from None
     if cfg.algo == "residual_ppo":
-        _rescale_residual_head(model, _saved_residual_scale(path), cfg.residual_scale)
+        _rescale_residual_head(model, meta["residual_scale"], cfg.residual_scale)
 
 
 def _distill(model: Any, cfg: TrainConfig) -> dict[str, Any]:
@@ -605,15 +614,6 @@ def _widen(saved: dict[str, Any], fresh: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _saved_residual_scale(path: Path) -> float | None:
-    """The ``residual_scale`` in the metadata beside a model file (None: unknown)."""
-    meta = Path(path).with_suffix(".json")
-    if not meta.is_file():
-        return None
-    value = json.loads(meta.read_text()).get("residual_scale")
-    return None if value is None else float(value)
-
-
 def _rescale_residual_head(model: Any, saved: float | None, scale: float) -> None:
     """Keep a loaded residual policy's behaviour under a new ``--residual-scale``.
 
@@ -647,9 +647,10 @@ def _save_model(model: Any, path: Path, metadata: dict[str, Any]) -> None:
     The json goes first: after a crash between the two, the old zip no longer matches
     the new json's hash, which loading reports (and a resumed run rewrites both).
     """
+    from agents.model_file import write_metadata
+
     payload = _model_bytes(model)
-    meta = dict(metadata, sha256=sha256_bytes(payload))
-    atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2) + "\n")
+    write_metadata(path, dict(metadata, sha256=sha256_bytes(payload)))
     atomic_write(path, payload)
 
 
@@ -1173,6 +1174,7 @@ def _finish(
 ) -> dict[str, Any]:
     """Final evaluation of the selected model; write the complete ``model.json``."""
     from agents.controller import LearnedController
+    from agents.model_file import write_metadata
     from agents.residual import make_base
 
     run_dir = cfg.run_dir
@@ -1207,7 +1209,7 @@ def _finish(
         }
         | ({"distill": state["distill"]} if state.get("distill") else {})
     )
-    atomic_write(run_dir / "model.json", json.dumps(meta, indent=2) + "\n")
+    write_metadata(path, meta)
     return meta
 
 
@@ -1417,6 +1419,8 @@ def main(argv: list[str] | None = None) -> int:
         f"(env share {meta['env_share']:.1%}); model {result.model_path}"
     )
     if export:
+        from agents.model_file import write_metadata
+
         dest = Path(export)
         dest.mkdir(parents=True, exist_ok=True)
         stem = dest / f"{cfg.scenario}_{cfg.algo}"
@@ -1427,7 +1431,7 @@ def main(argv: list[str] | None = None) -> int:
             train_config=dict(meta["train_config"], out="runs"),
             sha256=sha256_file(stem.with_suffix(".zip")),
         )
-        atomic_write(stem.with_suffix(".json"), json.dumps(exported, indent=2) + "\n")
+        write_metadata(stem.with_suffix(".zip"), exported)
         print(f"exported to {stem.with_suffix('.zip')}")
     return 0
 

@@ -141,14 +141,14 @@ def test_nan_weights_are_refused(tmp_path):
 @pytest.mark.parametrize(
     "changes, match",
     [
-        (dict(algo="dqn"), "names algo 'dqn', not one of"),
-        (dict(algo=None), "names algo None"),
+        (dict(algo="dqn"), "algo = 'dqn', not one of"),
+        (dict(algo=None), "algo = None, not one of"),
         # A ppo model whose metadata claims residual_ppo (this used to end in
         # "TypeError: argument of type 'NoneType' is not iterable").
         (dict(algo="residual_ppo"), "residual_scale = None"),
         (
             dict(algo="residual_ppo", residual_scale=0.5, base=None),
-            "base = None; name a controller",
+            "base = None; a residual model needs its bound and base",
         ),
         (
             dict(
@@ -159,8 +159,8 @@ def test_nan_weights_are_refused(tmp_path):
             ),
             "metadata does not belong to this model",
         ),
-        (dict(n_agents="2"), "n_agents = '2', not a positive integer"),
-        (dict(task=[1, 2]), "task = \\[1, 2\\]; need a dict"),
+        (dict(n_agents="2"), "n_agents = '2', not null or an integer in"),
+        (dict(task=[1, 2]), "task = \\[1, 2\\], not null or a task record"),
     ],
 )
 def test_metadata_that_lies_gets_a_clear_error(tmp_path, changes, match):
@@ -175,6 +175,10 @@ def test_a_residual_model_claimed_to_be_ppo_is_refused(tmp_path):
     path = copy_model(tmp_path, ("triangle", "residual_ppo"))
     edit_meta(path, algo="ppo")
     task = formation_env.vector_env(1, scenario="triangle").task
+    with pytest.raises(ModelLoadError, match="is a ppo model with a base"):
+        LearnedController(task, path)
+    # Without the base fields, the network itself gives the lie away.
+    edit_meta(path, algo="ppo", base=None, base_params=None, residual_scale=None)
     with pytest.raises(ModelLoadError, match="metadata does not belong to this model"):
         LearnedController(task, path)
 
