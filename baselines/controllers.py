@@ -82,6 +82,11 @@ class LawController(BatchController):
         self.name = name or type(self).__name__
         self.n_agents = self.task.n_agents
         self.obs_dim = self.task.obs_dim
+        if not self.task.continuous_actions:
+            raise ValueError(
+                f"{self.name} outputs continuous actions; this env takes discrete ones "
+                f"(continuous_actions=False): build it with continuous_actions=True"
+            )
         if not self.task.observe_others:
             raise ValueError(
                 f"{self.name} reads every other robot's relative position and desired "

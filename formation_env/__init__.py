@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
+import formation_env._threads  # noqa: F401  (numba's threading layer, first)
 from formation_env.config import EnvConfig, make_config
 from formation_env.core import NonFiniteStateError
 from formation_env.dynamics import Dynamics, dynamics_models, register_dynamics
@@ -68,6 +69,7 @@ __all__ = [
     "available_controllers",
     "gym_id",
     "GYM_IDS",
+    "COARSE_IDS",
 ]
 
 
@@ -79,16 +81,44 @@ def gym_id(scenario: str) -> str:
 
 _ENTRY_POINT = "formation_env.envs.single:FormationEnv"
 _VECTOR_ENTRY_POINT = "formation_env.envs.gym_vector:make_vector"
+COARSE_DT = 0.05
+"""[s] The sample period of the ``-Coarse`` ids: the shipped models' training ``dt``
+(episodes of the same duration in five times fewer steps)."""
+_DEFAULT_DT = EnvConfig().dt
+
+
+def _coarse_kwargs(name: str) -> dict:
+    steps = SCENARIOS[name].max_cycles * _DEFAULT_DT / COARSE_DT
+    return {"scenario": name, "dt": COARSE_DT, "max_cycles": max(1, round(steps))}
+
+
 GYM_IDS = {"formation_env/Formation-v0": None} | {
     gym_id(name): name for name in CANONICAL
 }
 """Registered gym id -> scenario (``None`` for the generic id that takes ``scenario=``)."""
+COARSE_IDS = {gym_id(name).replace("-v0", "-Coarse-v0"): name for name in CANONICAL}
+"""The learning settings' ids: each scenario at ``dt = COARSE_DT`` with the same
+episode duration (``formation_env/Triangle-Coarse-v0``: 400 steps of 0.05 s)."""
 
 for _id, _scenario in GYM_IDS.items():
     if _id not in registry:
+        # The env truncates itself at max_cycles; registering the same horizon as
+        # max_episode_steps shows it in the spec (SB3's make_vec_env, TimeLimit).
+        steps = None if _scenario is None else SCENARIOS[_scenario].max_cycles
         register(
             id=_id,
             entry_point=_ENTRY_POINT,
             vector_entry_point=_VECTOR_ENTRY_POINT,
             kwargs={} if _scenario is None else {"scenario": _scenario},
+            max_episode_steps=steps,
+        )
+for _id, _scenario in COARSE_IDS.items():
+    if _id not in registry:
+        _kwargs = _coarse_kwargs(_scenario)
+        register(
+            id=_id,
+            entry_point=_ENTRY_POINT,
+            vector_entry_point=_VECTOR_ENTRY_POINT,
+            kwargs=_kwargs,
+            max_episode_steps=_kwargs["max_cycles"],
         )

@@ -61,6 +61,10 @@ class EnvConfig:
         dynamics: ``"unicycle"`` (eq. 19, default) or ``"point"`` (eq. 1).
         action_type: ``"front_point"`` (world-frame front-point velocity over ``u_max``,
             default) or ``"unicycle"`` (``[v / v_max, omega / omega_max]``).
+        continuous_actions: ``Box(-1, 1, (2,))`` actions (default) or, when false,
+            ``Discrete(9)``: stop or full speed towards one of eight compass
+            directions (``formation_env.actions.DISCRETE_ACTIONS``), as MPE2's and
+            VMAS's discrete actions.
         integrator: ``"exact"`` (arcs, default), ``"euler"`` or ``"rk4"``.
         dt: sample period [s]; default 0.01 (the paper's 100 Hz camera loop).
         max_cycles: steps per episode; default the scenario's.
@@ -114,6 +118,7 @@ class EnvConfig:
     d: float | None = None
     dynamics: str = "unicycle"
     action_type: str = "front_point"
+    continuous_actions: bool = True
     integrator: str = "exact"
     dt: float = 0.01
     max_cycles: int | None = None
@@ -337,7 +342,7 @@ def _normalise(kwargs: dict[str, Any]) -> dict[str, Any]:
         out["k_neighbours"] = _integer(
             "k_neighbours", out["k_neighbours"], 1, MAX_AGENTS
         )
-    for name in ("terminate_on_collision", "terminate_on_success"):
+    for name in ("terminate_on_collision", "terminate_on_success", "continuous_actions"):
         if name in out and not isinstance(out[name], (bool, np.bool_)):
             raise ValueError(f"{name} must be true or false, got {out[name]!r}")
         if name in out:
@@ -488,6 +493,7 @@ def build_task(cfg: EnvConfig) -> tuple[TaskInfo, Scenario | None]:
         scenario=cfg.scenario,
         dynamics=cfg.dynamics,
         action_type="front_point" if point else cfg.action_type,
+        continuous_actions=bool(cfg.continuous_actions),
         dt=float(cfg.dt),
         u_max=float(cfg.u_max),
         ell=0.0 if point else float(cfg.ell),

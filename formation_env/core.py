@@ -34,7 +34,9 @@ import numpy as np
 from gymnasium import logger
 from gymnasium.utils import seeding
 
+import formation_env._threads as _threads
 import formation_env.kernel as kernel
+from formation_env.actions import to_continuous
 from formation_env.config import (
     EnvConfig,
     build_task,
@@ -338,10 +340,11 @@ class FormationCore:
     def _select_kernels(self) -> None:
         """The serial kernels, and the ``prange`` ones for batches.
 
-        numba compiles the ``prange`` kernels better even on one thread (measured 3x
-        faster at 8192 teams of 3), so a batch of ``PARALLEL_MIN_ENVS`` or more
-        environments runs them, over ``num_threads`` threads. Both give the same
-        bits.
+        numba compiles the ``prange`` kernels better even on one thread (measured
+        1.6x to 1.9x faster at 8192 teams of 3), but under the ``workqueue``
+        threading layer (``formation_env._threads``) each launch hands the work to a
+        worker thread; :func:`~formation_env._threads.use_prange` says when that
+        pays. Both kinds give the same bits.
         """
         if self.num_threads > 1:
             available = numba.config.NUMBA_NUM_THREADS
@@ -350,8 +353,8 @@ class FormationCore:
                     f"num_threads = {self.num_threads} exceeds numba's {available} "
                     f"threads; pass at most {available} (or set NUMBA_NUM_THREADS)"
                 )
-        self._parallel = self.num_envs >= PARALLEL_MIN_ENVS or (
-            self.num_threads > 1 and self.num_envs > 1
+        self._parallel = _threads.use_prange(
+            self.num_envs, self.n_agents, self.num_threads, PARALLEL_MIN_ENVS
         )
         self._task_kernels = (kernel.task_serial, kernel.task_parallel)
         self._dyn_kernels = (self.dynamics.kernel(False), self.dynamics.kernel(True))
@@ -644,6 +647,8 @@ class FormationCore:
             ValueError: wrong shape, complex or non-numeric values, or NaN/inf
                 (naming the environment and robot).
         """
+        if not self.task.continuous_actions:
+            return to_continuous(actions, self.num_envs, self.n_agents)
         arr = check_actions(actions, self.num_envs, self.n_agents)
         if not arr.flags.c_contiguous:
             arr = np.ascontiguousarray(arr)

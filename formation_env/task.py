@@ -43,6 +43,8 @@ class TaskInfo:
             anchors the formation (robot ``i``'s goal slot is ``goal + offset_i``,
             an edge of the formation error), or ``None`` for a formation free in
             position.
+        continuous_actions: ``Box`` actions (true) or ``Discrete(9)`` indices of
+            ``formation_env.actions.DISCRETE_ACTIONS`` (false).
     """
 
     formation: FormationSpec
@@ -63,6 +65,7 @@ class TaskInfo:
     observe_others: bool = True
     obstacles: tuple[tuple[float, float, float], ...] = ()
     goal: tuple[float, float] | None = None
+    continuous_actions: bool = True
 
     @property
     def n_agents(self) -> int:

@@ -33,6 +33,7 @@ from gymnasium import logger, spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from formation_env.actions import action_shape, joint_action_space
 from formation_env.config import real_array
 from formation_env.core import STEP_INFO_KEYS
 from formation_env.envs.infos import batched_episode
@@ -93,7 +94,8 @@ class FormationGymVectorEnv(VectorEnv):
         self.single_observation_space = spaces.Box(
             -np.inf, np.inf, (n * obs_dim,), np.float32
         )
-        self.single_action_space = spaces.Box(-1.0, 1.0, (2 * n,), np.float32)
+        self.single_action_space = joint_action_space(self.task)
+        self._per_robot = action_shape(self.task)
         self.observation_space = batch_space(
             self.single_observation_space, self.num_envs
         )
@@ -147,10 +149,12 @@ class FormationGymVectorEnv(VectorEnv):
         """Advance every environment by ``dt`` with joint actions ``(num_envs, 2 n)``."""
         B, n = self.num_envs, self._n
         arr = real_array(actions, "actions")
-        if arr.shape != (B, 2 * n):
+        width = 2 if self._per_robot else 1  # [ax, ay], or one discrete index
+        if arr.shape != (B, width * n):
+            what = "[ax, ay]" if self._per_robot else "the action index (0..8)"
             raise ValueError(
-                f"actions must have shape ({B}, {2 * n}): [ax, ay] of each of the {n} "
-                f"robots, for each of the {B} environments; got {arr.shape}"
+                f"actions must have shape ({B}, {width * n}): {what} of each of the "
+                f"{n} robots, for each of the {B} environments; got {arr.shape}"
             )
         mode = self.autoreset_mode
         pending = (
@@ -165,7 +169,7 @@ class FormationGymVectorEnv(VectorEnv):
             out = self._infos(infos)
             self._autoreset_envs = np.zeros(B, dtype=bool)
         else:
-            obs, rew_n, term_n, trunc_n, infos = self.core.step(arr.reshape(B, n, 2))
+            obs, rew_n, term_n, trunc_n, infos = self.core.step(arr.reshape(B, n, *self._per_robot))
             rewards = rew_n.mean(axis=1)
             term, trunc = term_n[:, 0].copy(), trunc_n[:, 0].copy()
             out = self._infos(infos)
@@ -239,12 +243,19 @@ class FormationGymVectorEnv(VectorEnv):
             core.close()
 
 
-def make_vector(num_envs: int = 1, **kwargs: Any) -> FormationGymVectorEnv:
+def make_vector(
+    num_envs: int = 1, max_episode_steps: int | None = None, **kwargs: Any
+) -> FormationGymVectorEnv:
     """The ``vector_entry_point`` of every registered id.
 
     Args:
         num_envs: batch size ``B``.
+        max_episode_steps: what ``gym.make_vec`` passes from the id's registration
+            (or the caller): the episode length when ``max_cycles`` is not given
+            (the env truncates its own episodes; a vector env has no TimeLimit).
         **kwargs: ``autoreset_mode`` and environment keyword arguments (as
             ``gym.make`` takes them).
     """
+    if max_episode_steps is not None and kwargs.get("max_cycles") is None:
+        kwargs["max_cycles"] = max_episode_steps
     return FormationGymVectorEnv(num_envs, **kwargs)

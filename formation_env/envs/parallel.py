@@ -21,6 +21,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import conversions, wrappers
 
+from formation_env.actions import action_shape, robot_action_space, to_continuous
 from formation_env.config import real_array
 from formation_env.envs._shell import SingleTeamShell
 
@@ -111,8 +112,9 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
             for a in self.possible_agents
         }
         self._action_spaces = {
-            a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents
+            a: robot_action_space(self.task) for a in self.possible_agents
         }
+        self._action_shape = action_shape(self.task)
         width = 2 if self.task.dynamics == "point" else 3
         self.state_space = spaces.Box(-np.inf, np.inf, (n * width,), np.float32)
 
@@ -121,8 +123,9 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
         """Observation space of one robot."""
         return self._observation_spaces[agent]
 
-    def action_space(self, agent: str) -> spaces.Box:
-        """Action space of one robot: ``Box(-1, 1, (2,), float32)``."""
+    def action_space(self, agent: str) -> spaces.Space:
+        """Action space of one robot: ``Box(-1, 1, (2,), float32)`` (or
+        ``Discrete(9)`` with ``continuous_actions=False``)."""
         return self._action_spaces[agent]
 
     def reset(
@@ -180,9 +183,9 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
             joint = real_array([actions[a] for a in agents])
         except ValueError:
             joint = None  # ragged or not real numbers: the loop below names the robot
-        if joint is None or joint.shape != (len(agents), 2):
+        if joint is None or joint.shape != (len(agents), *self._action_shape):
             for agent in agents:
-                _check_agent_action(agent, actions[agent])
+                _check_agent_action(agent, actions[agent], self._action_shape)
         result = self._core.step_result(joint[None])
         obs_d = self._split(result.obs[0])
         rew_d = dict(zip(agents, result.rewards[0].tolist(), strict=True))
@@ -251,7 +254,7 @@ class FormationAECEnv(conversions.parallel_to_aec_wrapper):
         if not live:
             super().step(action)
             return
-        _check_agent_action(agent, action)
+        _check_agent_action(agent, action, action_shape(self.env.task))
         if not self._agent_selector.is_last():
             super().step(action)
             return
@@ -265,13 +268,17 @@ class FormationAECEnv(conversions.parallel_to_aec_wrapper):
             raise
 
 
-def _check_agent_action(agent: str, action: Any) -> None:
+def _check_agent_action(agent: str, action: Any, shape: tuple = (2,)) -> None:
     value = real_array(action, f"action of {agent}")
-    if value.shape != (2,):
+    if value.shape != shape:
+        what = "[ax, ay] in [-1, 1]" if shape else "one index 0..8"
         raise ValueError(
-            f"action of {agent} must have shape (2,), got {value.shape}; each robot "
-            f"takes [ax, ay] in [-1, 1]"
+            f"action of {agent} must have shape {shape}, got {value.shape}; each "
+            f"robot takes {what}"
         )
+    if not shape:
+        to_continuous(value[None], 1, 1)  # an integer in range, or a clear error
+        return
     if not np.isfinite(value).all():
         raise ValueError(
             f"action of {agent} is not finite: {value.tolist()}; actions must be "

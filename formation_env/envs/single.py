@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from formation_env.actions import action_shape, joint_action_space
 from formation_env.config import real_array, validate_seed
 from formation_env.envs._shell import SingleTeamShell
 from formation_env.envs.parallel import _ENV_DOC
@@ -38,7 +39,8 @@ class FormationEnv(SingleTeamShell, gym.Env[np.ndarray, np.ndarray]):  # noqa: D
         self._init_shell(**kwargs)
         n, obs_dim = self.task.n_agents, self.task.obs_dim
         self.observation_space = spaces.Box(-np.inf, np.inf, (n * obs_dim,), np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, (2 * n,), np.float32)
+        self.action_space = joint_action_space(self.task)
+        self._per_robot = action_shape(self.task)
 
     def reset(
         self, *, seed: int | None = None, options: dict | None = None
@@ -65,12 +67,14 @@ class FormationEnv(SingleTeamShell, gym.Env[np.ndarray, np.ndarray]):  # noqa: D
             raise RuntimeError("the episode has ended; call reset() before step()")
         n = self.task.n_agents
         arr = real_array(action, "action")
-        if arr.shape != (2 * n,):
+        width = 2 if self._per_robot else 1  # [ax, ay], or one discrete index
+        if arr.shape != (width * n,):
+            what = "[ax, ay]" if self._per_robot else "the action index (0..8)"
             raise ValueError(
-                f"action must have shape ({2 * n},): [ax, ay] of each of the {n} robots, "
-                f"got {arr.shape}"
+                f"action must have shape ({width * n},): {what} of each of the {n} "
+                f"robots, got {arr.shape}"
             )
-        result = self._core.step_result(arr.reshape(1, n, 2))
+        result = self._core.step_result(arr.reshape(1, n, *self._per_robot))
         obs, rewards = result.obs, result.rewards
         terminated, truncated = bool(result.terminated[0]), bool(result.truncated[0])
         self._ended = terminated or truncated

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from formation_env.actions import N_DISCRETE
 from formation_env.core import STEP_INFO_KEYS
 from formation_env.envs.infos import batched_episode, episode_info_keys
 from formation_env.envs.vector import FormationVectorEnv
@@ -56,8 +57,9 @@ def torchrl_env(num_envs: int, device: str = "cpu", **kwargs: Any):
 
     Args:
         num_envs: batch size ``B``.
-        device: torch device of the returned tensors (the physics runs on the CPU in
-            numpy either way).
+        device: torch device of the returned tensors. The physics always runs on
+            the CPU (the compiled numpy core): ``device="cuda"`` moves each step's
+            tensors to the GPU and back, it does not simulate there.
         **kwargs: environment keyword arguments, as :func:`formation_env.parallel_env`
             takes them (for example ``scenario="triangle"``).
 
@@ -139,6 +141,16 @@ class _FormationTorchRL:
         self._trunc = np.zeros(core.num_envs, dtype=bool)
         self._make_specs()
 
+    @property
+    def n_agents(self) -> int:
+        """Robots per team (TorchRL's multi-agent tutorials read ``env.n_agents``)."""
+        return self.core.n_agents
+
+    @property
+    def task(self) -> Any:
+        """The :class:`~formation_env.task.TaskInfo` (what controllers are built from)."""
+        return self.core.task
+
     def _make_specs(self) -> None:
         lib = _LIB
         Composite, Unbounded = lib["Composite"], lib["Unbounded"]
@@ -155,9 +167,13 @@ class _FormationTorchRL:
         self.observation_spec = group(
             observation=Unbounded(shape=(B, n, obs_dim), device=dev), info=info
         )
-        self.action_spec = group(
-            action=lib["Bounded"](-1.0, 1.0, shape=(B, n, 2), device=dev)
-        )
+        if self.core.task.continuous_actions:
+            action = lib["Bounded"](-1.0, 1.0, shape=(B, n, 2), device=dev)
+        else:  # an index per robot, as VMAS's categorical actions
+            action = lib["Categorical"](
+                N_DISCRETE, shape=(B, n), dtype=lib["torch"].int64, device=dev
+            )
+        self.action_spec = group(action=action)
         self.reward_spec = group(reward=Unbounded(shape=(B, n, 1), device=dev))
         flag = {"shape": (B, 1), "dtype": lib["torch"].bool, "device": dev}
         self.done_spec = Composite(
