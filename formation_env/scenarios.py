@@ -15,6 +15,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import math
+
 import numpy as np
 
 from formation_env.formation import FormationSpec
@@ -372,6 +374,29 @@ register_scenario(
 )
 
 
+
+def _crowd_spawn_radius(n: int) -> float:
+    """[m] The start disc of an ``n``-robot crowd at crowd30's start density."""
+    return round(1.6 * math.sqrt(n / 30.0), 3)
+
+
+for _n, _cycles in ((64, 6000), (100, 7500)):
+    # Scale scenarios (not in the standard suite): crowd30's grid, graph and start
+    # density; the episode grows as the grid's side (sqrt n) does.
+    register_scenario(
+        Scenario(
+            f"crowd{_n}",
+            f"{_n} robots into a grid of spacing 1.5 d, nearest-neighbour graph, "
+            f"crowd30's start density",
+            _n,
+            shape="grid",
+            spacing_factor=1.5,
+            max_cycles=_cycles,
+            spawn_radius=_crowd_spawn_radius(_n),
+        )
+    )
+
+
 def pseudo_saddle_start(
     rng: np.random.Generator, formation: FormationSpec, ell: float, spawn_radius: float
 ) -> np.ndarray:
@@ -490,3 +515,7 @@ register_scenario(
 
 CANONICAL = tuple(SCENARIOS)
 """The scenarios shipped with the package, in documentation order (each has a gym id)."""
+SCALE_SCENARIOS = ("crowd64", "crowd100")
+"""Scenarios of many robots, for scale studies: shipped, but not in the standard suite."""
+STANDARD_SUITE = tuple(name for name in CANONICAL if name not in SCALE_SCENARIOS)
+"""The scenarios of ``formation-bench``'s standard suite."""

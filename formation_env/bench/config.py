@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from formation_env.bench.layout import label_problem
-from formation_env.scenarios import CANONICAL, get_scenario
+from formation_env.scenarios import STANDARD_SUITE, get_scenario
 
 __all__ = [
     "BenchConfig",
@@ -200,7 +200,7 @@ class BenchConfig:
     """
 
     controllers: tuple[ControllerSpec, ...]
-    scenarios: tuple[str, ...] = CANONICAL
+    scenarios: tuple[str, ...] = STANDARD_SUITE
     episodes: int = STANDARD_EPISODES
     seed: int = 0
     batch_size: int = STANDARD_BATCH_SIZE
