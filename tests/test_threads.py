@@ -1,0 +1,85 @@
+"""numba's threading layer: chosen at import, never resetting torch's thread count."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import formation_env
+from formation_env import _threads
+from formation_env.core import PARALLEL_MIN_ENVS, FormationCore
+
+PROBE = """
+import json, numpy as np
+{before}
+import formation_env, numba
+env = formation_env.vector_env(64, n_agents=3, max_cycles=20, num_threads={threads})
+env._parallel = True  # a prange launch fixes numba's layer
+env.reset(seed=0)
+env.step(np.zeros((64, 3, 2)))
+out = {{"layer": numba.threading_layer()}}
+{after}
+print(json.dumps(out))
+"""
+
+
+def _probe(env_vars: dict, before: str = "", after: str = "", threads: int = 1) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_THREADING")}
+    env.update(env_vars)
+    code = PROBE.format(before=before, after=after, threads=threads)
+    run = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert run.returncode == 0, run.stderr
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+def test_workqueue_is_chosen_when_the_user_chose_none():
+    assert _probe({})["layer"] == "workqueue"
+
+
+def test_a_layer_the_user_chose_is_kept():
+    assert _probe({"NUMBA_THREADING_LAYER": "omp"})["layer"] == "omp"
+
+
+def test_torch_keeps_its_thread_count_after_a_parallel_launch():
+    pytest.importorskip("torch")
+    out = _probe(
+        {},
+        before="import torch; torch.set_num_threads(1)",
+        after="out['torch'] = torch.get_num_threads()",
+    )
+    assert out == {"layer": "workqueue", "torch": 1}
+
+
+def test_one_thread_small_batches_take_the_serial_kernels():
+    small = FormationCore(16, n_agents=3)
+    assert not small._parallel
+    two = 2 if formation_env._threads.numba.config.NUMBA_NUM_THREADS >= 2 else 1
+    many = FormationCore(16, n_agents=3, num_threads=two)
+    assert many._parallel == (two > 1)
+    assert _threads.use_prange(16384, 1, 1, PARALLEL_MIN_ENVS)
+    assert not _threads.use_prange(1, 30, 4, PARALLEL_MIN_ENVS)
+
+
+@pytest.mark.parametrize("kwargs", [dict(scenario="crowd10"), dict(n_agents=3)])
+def test_serial_and_prange_kernels_give_the_same_bits(kwargs):
+    actions = np.random.default_rng(3).uniform(-1, 1, (25, 12, 10, 2))
+
+    def rollout(parallel: bool) -> list:
+        env = FormationCore(12, max_cycles=10, **kwargs)
+        env._parallel = parallel
+        n = env.n_agents
+        out = [env.reset(seed=7)[0].copy()]
+        for a in actions[:, :, :n]:
+            obs, rewards, *_ = env.step(a)
+            out += [obs.copy(), rewards.copy()]
+        return out
+
+    for a, b in zip(rollout(False), rollout(True), strict=True):
+        assert np.array_equal(a, b)
