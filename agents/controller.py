@@ -547,14 +547,20 @@ class LearnedController(BatchController):
             obs: ``(num_envs, n, dim)`` policy input.
             base: ``(num_envs, n, 2)`` base actions (residual models), else ``None``.
         """
-        import torch
+        from agents.inference import compiled
 
         n = self.task.n_agents
         flat = obs.reshape(-1, obs.shape[-1])
         policy = self.model.policy
-        with torch.no_grad():
-            tensor = torch.as_tensor(flat, device=policy.device)
-            out = policy._predict(tensor, deterministic=True).cpu().numpy()
+        fast = compiled(policy)  # no torch op at act time (agents.inference)
+        if fast is not None:
+            out = fast(flat)
+        else:
+            import torch
+
+            with torch.no_grad():
+                tensor = torch.as_tensor(flat, device=policy.device)
+                out = policy._predict(tensor, deterministic=True).cpu().numpy()
         out = np.clip(out, -1.0, 1.0).reshape(obs.shape[0], n, 2)
         if self.residual:
             return compose(base, out, self.residual_scale)

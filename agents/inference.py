@@ -1,0 +1,341 @@
+"""Deterministic actions of a shipped policy without torch at act time.
+
+:class:`CompiledPolicy` reads the weights of an SB3 ``ActorCriticPolicy`` built by
+``formation-train`` (the :mod:`agents.features` extractors, tanh MLPs, a Gaussian
+action head) once, and computes the deterministic action (the Gaussian's mean,
+``action_net(policy_net(features(obs)))``) with numpy for the parameter-free
+feature transforms and serial numba kernels for the dense layers and the DeepSets
+pooling, in float32 as torch does. Two things make it the controllers' act path:
+
+* speed: torch spends most of a small batch in per-op overhead; the DeepSets
+  branch (one shared MLP over every neighbour slot, then a masked mean and max) is
+  here one loop per slot that never materialises the ``(rows, slots, width)``
+  tensors;
+* no threads: the kernels are serial, and no torch op (nor any multi-threaded BLAS
+  call) runs, so inference never waits in an OpenMP barrier for a core that another
+  process holds.
+
+The torch modules stay the definition: ``tests/test_inference.py`` checks every
+shipped model against SB3's ``policy._predict(deterministic=True)`` to 1e-5.
+A policy of another shape (other extractors, activations or action heads) gets
+``None`` from :func:`compile_policy`, and the caller keeps SB3's path.
+"""
+
+from __future__ import annotations
+
+import weakref
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from agents.features import FINE_SCALE
+
+__all__ = ["CompiledPolicy", "compile_policy", "compiled"]
+
+_F = np.float32
+
+# tanh as a rational function (Eigen's float32 approximation, a few ulp from the exact
+# value): numba's scalar np.tanh is a libm call per element that does not vectorise,
+# and it cost more than the dense layers themselves.
+_TANH_CLAMP = _F(7.90531110763549805)
+_TANH_P = tuple(
+    _F(c)
+    for c in (
+        4.89352455891786e-03, 6.37261928875436e-04, 1.48572235717979e-05,
+        5.12229709037114e-08, -8.60467152213735e-11, 2.00018790482477e-13,
+        -2.76076847742355e-16,
+    )
+)  # fmt: skip
+_TANH_Q = tuple(
+    _F(c)
+    for c in (
+        4.89352518554385e-03, 2.26843463243900e-03, 1.18534705686654e-04,
+        1.19825839466702e-06,
+    )
+)  # fmt: skip
+_P1, _P3, _P5, _P7, _P9, _P11, _P13 = _TANH_P
+_Q0, _Q2, _Q4, _Q6 = _TANH_Q
+
+
+@njit(cache=True, inline="always")
+def _tanh(x):  # pragma: no cover - compiled
+    """float32 tanh, within 4e-7 of torch's (checked by tests/test_inference.py)."""
+    x = min(max(x, -_TANH_CLAMP), _TANH_CLAMP)
+    x2 = x * x
+    p = x2 * _P13 + _P11
+    p = x2 * p + _P9
+    p = x2 * p + _P7
+    p = x2 * p + _P5
+    p = x2 * p + _P3
+    p = x2 * p + _P1
+    q = x2 * _Q6 + _Q4
+    q = x2 * q + _Q2
+    q = x2 * q + _Q0
+    return x * p / q
+
+
+_BLAS_ONE_THREAD = 65536 * 4
+"""``m * n * k`` up to which OpenBLAS's sgemm stays on the calling thread
+(``SMP_THRESHOLD_MIN * GEMM_MULTITHREAD_THRESHOLD``). Its worker threads wait by
+spinning: beside any other busy process, one threaded (2880, 64) x (64, 64) product
+took 30 ms here against 1.7 ms on one thread, so the products go in row blocks that
+stay below the threshold."""
+
+
+@njit(cache=True, error_model="numpy")
+def _bias_act(y, bias, tanh):  # pragma: no cover - compiled
+    """``y = act(y + bias)`` in place, row by row (``act``: tanh or identity)."""
+    rows, width = y.shape
+    for r in range(rows):
+        for j in range(width):
+            value = y[r, j] + bias[j]
+            y[r, j] = _tanh(value) if tanh else value
+
+
+def _dense(x: np.ndarray, weight_t: np.ndarray, bias: np.ndarray, tanh: bool) -> np.ndarray:
+    """``act(x @ weight_t + bias)`` float32, the product in single-thread blocks."""
+    inputs, width = weight_t.shape
+    y = np.empty((len(x), width), dtype=_F)
+    block = max(1, _BLAS_ONE_THREAD // (inputs * width))
+    for start in range(0, len(x), block):
+        np.matmul(x[start : start + block], weight_t, out=y[start : start + block])
+    _bias_act(y, bias, tanh)
+    return y
+
+
+@njit(cache=True, error_model="numpy")
+def _pool(h, valid, out, column):  # pragma: no cover - compiled
+    """Masked mean and max over slots, as ``agents.features._pool``.
+
+    Args:
+        h: ``(rows, k, width)`` per-slot features (``phi``'s output).
+        valid: ``(rows, k)`` slot validity (0 or 1).
+        out: ``(rows, F)`` feature rows; the mean goes to ``column:column+width``
+            and the max right after it.
+        column: first column of the mean.
+    """
+    rows, k, width = h.shape
+    for r in range(rows):
+        count = np.float32(0.0)
+        any_valid = False
+        for s in range(k):
+            count += valid[r, s]
+            any_valid = any_valid or valid[r, s] > 0.0
+        count = max(count, np.float32(1.0))
+        for j in range(width):
+            total = np.float32(0.0)
+            peak = np.float32(-np.inf)
+            for s in range(k):
+                v = valid[r, s]
+                value = h[r, s, j] * v
+                total += value
+                # Padding slots are pushed 4 below any tanh output, as in _pool.
+                peak = max(peak, value - np.float32(4.0) * (np.float32(1.0) - v))
+            out[r, column + j] = total / count
+            out[r, column + width + j] = peak if any_valid else np.float32(0.0)
+
+
+def _tanh_mlp(module: Any) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """``[(weight_t, bias), ...]`` of a ``Sequential`` of ``Linear``/``Tanh`` pairs."""
+    from torch import nn
+
+    layers = list(module)
+    if len(layers) % 2 or not all(
+        isinstance(a, nn.Linear) and isinstance(b, nn.Tanh)
+        for a, b in zip(layers[::2], layers[1::2])
+    ):
+        return None
+    return [_linear(a) for a in layers[::2]]
+
+
+def _linear(layer: Any) -> tuple[np.ndarray, np.ndarray]:
+    weight = layer.weight.detach().cpu().numpy().astype(_F)
+    bias = layer.bias.detach().cpu().numpy().astype(_F)
+    return np.ascontiguousarray(weight.T), np.ascontiguousarray(bias)
+
+
+class CompiledPolicy:
+    """The deterministic action of a ``formation-train`` policy, compiled.
+
+    Build it with :func:`compile_policy`. Calling it maps policy inputs
+    ``(rows, dim)`` to the Gaussian's mean ``(rows, 2)`` float32, unclipped, as SB3's
+    ``policy._predict(obs, deterministic=True)`` does.
+    """
+
+    def __init__(self, extractor: Any, hidden: list, head: tuple) -> None:
+        self._extractor = extractor
+        self._sl = dict(extractor._sl)
+        self._extra = int(extractor.extra)
+        self._obs_size = int(extractor.obs_size)
+        self._hidden = hidden
+        self._head = head
+        self.features_dim = int(extractor.features_dim)
+        self._sets: list[tuple[str, list]] = []
+        name = type(extractor).__name__
+        self.kind = "neighbour_set" if name == "NeighbourSetFeatures" else "formation"
+        if self.kind == "neighbour_set":
+            self._k = int(extractor.k)
+            self._width = extractor.phi[2].out_features
+            self._phi = _tanh_mlp(extractor.phi)
+            self._obstacles = int(extractor.obstacles)
+            if self._obstacles:
+                self._phi_obstacles = _tanh_mlp(extractor.phi_obstacles)
+        else:
+            self._m = int(extractor._m)
+
+    def _field(self, obs: np.ndarray, name: str) -> np.ndarray:
+        start, stop = self._sl[name]
+        return obs[:, start:stop]
+
+    def _own(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``d`` ``(rows, 1)``, the error over ``d`` and its fine channel."""
+        d = np.maximum(self._field(obs, "min_distance"), _F(1e-6))
+        error = self._field(obs, "formation_error") / d
+        fine = np.clip(error / _F(FINE_SCALE), _F(-1.0), _F(1.0))
+        return d, error, fine
+
+    def features(self, obs: np.ndarray) -> np.ndarray:
+        """The extractor's output ``(rows, features_dim)`` float32."""
+        obs = np.ascontiguousarray(obs, dtype=_F)
+        if self.kind == "neighbour_set":
+            return self._set_features(obs)
+        return self._formation_features(obs)
+
+    def _formation_features(self, obs: np.ndarray) -> np.ndarray:
+        """As :class:`agents.features.FormationFeatures` (no parameters)."""
+        d, error, fine = self._own(obs)
+        rel = self._field(obs, "relative_positions") / d
+        desired = self._field(obs, "desired_relative_positions") / d
+        dist = np.sqrt((rel.reshape(len(obs), self._m, 2) ** 2).sum(axis=-1))
+        mask = self._field(obs, "neighbour_mask")
+        parts = [
+            self._field(obs, "heading"), error, fine, rel, dist,
+            (rel - desired) * np.repeat(mask, 2, axis=1), mask,
+            self._field(obs, "relative_headings"),
+        ]  # fmt: skip
+        if self._extra:
+            parts.append(obs[:, self._obs_size :])
+        return np.concatenate(parts, axis=1, dtype=_F)
+
+    def _slots(self, obs: np.ndarray, name: str, width: int, slots: int) -> np.ndarray:
+        return self._field(obs, name).reshape(len(obs), slots, width)
+
+    def _neighbour_slots(self, obs: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """Per-slot inputs as ``NeighbourSetFeatures._neighbour_slots``."""
+        k, dd = self._k, d[:, :, None]
+        rel = self._slots(obs, "neighbour_positions", 2, k) / dd
+        desired = self._slots(obs, "neighbour_desired", 2, k) / dd
+        graph = self._slots(obs, "neighbour_is_graph", 1, k)
+        dist = np.sqrt((rel**2).sum(axis=-1, keepdims=True))
+        parts = [
+            rel, dist, np.maximum(_F(1.5) - dist, _F(0.0)), desired, graph,
+            (rel - desired) * graph, self._slots(obs, "neighbour_headings", 2, k),
+            self._slots(obs, "neighbour_valid", 1, k),
+        ]  # fmt: skip
+        return np.concatenate(parts, axis=-1, dtype=_F)
+
+    def _obstacle_slots(self, obs: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """Per-disc inputs as ``NeighbourSetFeatures._obstacle_slots``."""
+        m = self._obstacles
+        discs = self._slots(obs, "obstacles", 3, m) / d[:, :, None]
+        centre, radius = discs[..., :2], discs[..., 2:3]
+        edge = np.sqrt((centre**2).sum(axis=-1, keepdims=True)) - radius
+        mask = self._slots(obs, "obstacle_mask", 1, m)
+        parts = [centre, radius, edge, np.maximum(_F(1.5) - edge, _F(0.0)), mask]
+        return np.concatenate(parts, axis=-1, dtype=_F)
+
+    def _set_features(self, obs: np.ndarray) -> np.ndarray:
+        """As :class:`agents.features.NeighbourSetFeatures`, pooling compiled."""
+        d, error, fine = self._own(obs)
+        out = np.empty((len(obs), self.features_dim), dtype=_F)
+        out[:, 0:2] = self._field(obs, "heading")
+        out[:, 2:4] = error
+        out[:, 4:6] = fine
+        column = 6
+        self._branch(self._neighbour_slots(obs, d), self._phi, out, column)
+        column += 2 * self._width
+        if self._extra:
+            out[:, column : column + self._extra] = obs[:, self._obs_size :]
+            column += self._extra
+        if self._obstacles:
+            discs = self._obstacle_slots(obs, d)
+            self._branch(discs, self._phi_obstacles, out, column)
+        return out
+
+    @staticmethod
+    def _branch(slots: np.ndarray, layers: list, out: np.ndarray, column: int) -> None:
+        """One DeepSets branch: ``phi`` on every slot, pooled into ``out``."""
+        rows, k, features = slots.shape
+        h = slots.reshape(rows * k, features)
+        for weight_t, bias in layers:
+            h = _dense(h, weight_t, bias, True)
+        _pool(h.reshape(rows, k, -1), slots[..., -1], out, column)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Policy inputs ``(rows, dim)`` -> deterministic actions ``(rows, 2)`` float32."""
+        x = self.features(obs)
+        for weight_t, bias in self._hidden:
+            x = _dense(x, weight_t, bias, True)
+        return _dense(x, *self._head, False)
+
+
+def compile_policy(policy: Any) -> CompiledPolicy | None:
+    """A :class:`CompiledPolicy` of an SB3 ``ActorCriticPolicy``, or ``None``.
+
+    ``None`` when the policy is not of the shape ``formation-train`` builds: an
+    :mod:`agents.features` extractor (DeepSets branches of two tanh layers), a
+    tanh ``policy_net``, a diagonal Gaussian head without squashing.
+
+    Args:
+        policy: the policy (``model.policy``), in eval mode.
+    """
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+
+    from agents.features import FormationFeatures, NeighbourSetFeatures
+
+    extractor = policy.pi_features_extractor
+    if not isinstance(extractor, (FormationFeatures, NeighbourSetFeatures)):
+        return None
+    if not isinstance(policy.action_dist, DiagGaussianDistribution):
+        return None
+    if getattr(policy, "squash_output", False):
+        return None
+    hidden = _tanh_mlp(policy.mlp_extractor.policy_net)
+    if hidden is None:
+        return None
+    if isinstance(extractor, NeighbourSetFeatures):
+        branches = [extractor.phi] + (
+            [extractor.phi_obstacles] if extractor.obstacles else []
+        )
+        if any(_tanh_mlp(b) is None or len(b) != 4 for b in branches):
+            return None
+    return CompiledPolicy(extractor, hidden, _linear(policy.action_net))
+
+
+_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _stamp(policy: Any) -> tuple[int, ...]:
+    """Versions of the policy's tensors: any in-place update (an optimiser step,
+    ``load_state_dict``) changes one, so a compiled copy of older weights is never
+    used."""
+    return tuple(p._version for p in policy.parameters())
+
+
+def compiled(policy: Any) -> CompiledPolicy | None:
+    """The :class:`CompiledPolicy` of ``policy``'s current weights, or ``None``.
+
+    Built on first use and again whenever the weights change (a policy that is
+    still training acts with its latest weights); ``None`` as in
+    :func:`compile_policy`.
+
+    Args:
+        policy: an SB3 ``ActorCriticPolicy`` (``model.policy``).
+    """
+    stamp = _stamp(policy)
+    entry = _CACHE.get(policy)
+    if entry is None or entry[0] != stamp:
+        entry = (stamp, compile_policy(policy))
+        _CACHE[policy] = entry
+    return entry[1]
