@@ -832,19 +832,27 @@ def run_benchmark(
         on_episode=on_episode,
         started=time.perf_counter(),
     )
-    layout = Layout(Path(out))
-    # The folder is judged before anything in it is created, locked or deleted;
-    # the controllers are probed before the folder is created.
-    _judge(layout, resume, overwrite)
+    return _run_in_folder(config, Layout(Path(out)), options)
+
+
+def _run_in_folder(
+    config: BenchConfig, layout: Layout, options: _Options
+) -> BenchResult:
+    """Judge, create and lock the folder, then run.
+
+    The folder is judged before anything in it is created, locked or deleted; the
+    controllers are probed before the folder is created.
+    """
+    _judge(layout, options.resume, options.overwrite)
     rows = _probe(config)
-    _open_folder(layout, resume, overwrite)
+    _open_folder(layout, options.resume, options.overwrite)
     try:
         lock = hold_folder(layout)
         lock.__enter__()
     except OSError as error:
         raise _os_error(layout.root, error) from error
     try:
-        kind = _judge(layout, resume, overwrite)  # under the lock: final
+        kind = _judge(layout, options.resume, options.overwrite)  # under the lock
         return _run_locked(config, layout, options, rows, kind)
     finally:
         lock.__exit__(None, None, None)
