@@ -74,7 +74,13 @@ MODEL_KEYS = (
 """The source model's metadata fields an exported file keeps (``formation-train``'s
 ``.json``, same names and meaning: :mod:`agents.model_file`)."""
 
-METADATA_KEYS = ("onnx_format", *MODEL_KEYS, "source_sha256", "input_dim", "input_layout")
+METADATA_KEYS = (
+    "onnx_format",
+    *MODEL_KEYS,
+    "source_sha256",
+    "input_dim",
+    "input_layout",
+)
 """The ``metadata_props`` keys of an exported policy, each holding a JSON value:
 :data:`ONNX_FORMAT`, the :data:`MODEL_KEYS`, the SHA-256 of the source ``.zip``, and
 the graph's input size and layout (``name: [start, stop]``; ``base_action``, last, is
@@ -188,9 +194,7 @@ def _check_graph(path: Path, session: Any, metadata: dict[str, Any]) -> int:
     return int(dim)
 
 
-def read_onnx(
-    path: str | os.PathLike, threads: int = 1
-) -> tuple[Any, dict[str, Any]]:
+def read_onnx(path: str | os.PathLike, threads: int = 1) -> tuple[Any, dict[str, Any]]:
     """Open an exported policy and check its metadata (no torch, nothing imported).
 
     Args:
@@ -263,7 +267,9 @@ class OnnxController(LearnedController):
         self.session = session
         self.name = name or f"onnx:{path.name}"
         self.params.update(
-            model=str(path), runtime="onnxruntime", source_sha256=metadata["source_sha256"]
+            model=str(path),
+            runtime="onnxruntime",
+            source_sha256=metadata["source_sha256"],
         )
 
     def _check_layout(self, path: Path) -> None:
@@ -299,9 +305,7 @@ class OnnxController(LearnedController):
         return out.astype(np.float32)
 
 
-def onnx_combinator(
-    env_or_task: Any, inner: str = "", **params: Any
-) -> OnnxController:
+def onnx_combinator(env_or_task: Any, inner: str = "", **params: Any) -> OnnxController:
     """The ``onnx`` combinator: ``load_controller("onnx:<path>", env)`` builds this.
 
     Args:
