@@ -15,7 +15,7 @@ One step, for all environments at once:
    (``A^-1(theta) u`` for front-point actions, eq. 22), delay, limits, noise,
    integration;
 3. the task kernel (``formation_env.kernel``): front points, pairwise distances,
-   errors and collisions (the metrics of DESIGN section 5), rewards, terminations,
+   errors and collisions (docs/environment.md, "Metrics"), rewards, terminations,
    episode accumulators and the observation write;
 4. the task's hooks and the registry's user metrics, if any (numpy);
 5. finished environments reset themselves (``autoreset``).
@@ -89,6 +89,9 @@ _PARALLEL_LOCK = threading.Lock()
 """Held while a ``prange`` kernel runs: another Python thread runs the serial one."""
 
 _RESET_OPTIONS = ("initial_state", "spawn_radius", "reset_mask")
+_QUIET_OPTIONS = ("options",)
+"""Ignored without a warning: PettingZoo's API tests pass ``{"options": 1}`` only to
+check that ``reset`` takes options; any other unknown key (a typo) is warned about."""
 _ENV_COLUMNS = {
     "formation_error": kernel.M_ERROR,
     "min_distance": kernel.M_MIN_DISTANCE,
@@ -455,7 +458,7 @@ class FormationCore:
             return None, None, self._all
         if not isinstance(options, dict):
             raise TypeError(f"options must be a dict, got {type(options).__name__}")
-        unknown = set(options) - set(_RESET_OPTIONS)
+        unknown = set(options) - set(_RESET_OPTIONS) - set(_QUIET_OPTIONS)
         if unknown:
             # A warning, not an error: PettingZoo's API test passes arbitrary options
             # and Gymnasium envs conventionally ignore keys they do not know.
