@@ -286,6 +286,8 @@ def test_a_fixed_start_fills_every_block_and_failed_rows_are_left_out():
     }
     records = [_record("a", "paper_exp2", 0, True)]
     records += [_record(c, "pair", e, e % 2 == 0) for c in "ab" for e in range(8)]
+    # Episodes of an earlier, longer run in the same folder are not this run's.
+    records += [_record("a", "pair", e, True) for e in range(8, 12)]
     data = report.marl_eval_results(summary, records)["formation_env"]
     assert list(data["paper_exp2"]) == ["a"]
     fixed = data["paper_exp2"]["a"]
@@ -332,3 +334,12 @@ def test_score_matrices_read_benchmarl_style_runs_without_absolute_metrics():
         report.score_matrices(data, "success")
     with pytest.raises(ValueError, match="no task of 'formation_env' has every"):
         report.score_matrices(data, "return", algorithms=["mappo", "ippo"])
+
+
+def test_bad_scores_are_refused_naming_the_value():
+    with pytest.raises(ValueError, match="reps must be an integer >= 1, got 0"):
+        report.aggregate_scores({"a": np.ones((2, 2))}, reps=0)
+    with pytest.raises(ValueError, match=r"same tasks.*'b': \(2, 3\)"):
+        report.aggregate_scores({"a": np.ones((2, 2)), "b": np.ones((2, 3))})
+    with pytest.raises(ValueError, match="no scores to aggregate"):
+        report.aggregate_scores({})

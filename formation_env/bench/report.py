@@ -146,11 +146,14 @@ def _run_metrics(block: Sequence[Mapping[str, Any]]) -> dict[str, list]:
 
 
 def _row_blocks(
-    records: Sequence[Mapping[str, Any]], blocks: Sequence[Sequence[int]]
+    records: Sequence[Mapping[str, Any]],
+    episodes: int,
+    blocks: Sequence[Sequence[int]],
 ) -> list[list[Mapping[str, Any]]] | None:
     """A row's records cut into ``blocks``; ``None`` if the row cannot fill them."""
-    by_episode = {record["episode"]: record for record in records}
-    if len(by_episode) == 1 and 0 in by_episode:
+    # Episodes past the row's count are an earlier, longer run's (as in the summary).
+    by_episode = {r["episode"]: r for r in records if r["episode"] < episodes}
+    if episodes == 1 and 0 in by_episode:
         # A fixed start: the one episode is what every seed would give.
         return [[by_episode[0]] for _ in blocks]
     if any(e not in by_episode for block in blocks for e in block):
@@ -193,7 +196,7 @@ def marl_eval_results(
     tasks: dict[str, Any] = {}
     for row in rows:
         key = (row["controller"], row["scenario"])
-        cut = _row_blocks(by_row.get(key, []), blocks)
+        cut = _row_blocks(by_row.get(key, []), row["episodes"], blocks)
         if cut is None:
             continue
         runs = {}
@@ -346,6 +349,7 @@ def aggregate_scores(
     Raises:
         ImportError: rliable is not installed (the message names the extra).
     """
+    _check_scores(scores, reps)
     rly = _rliable()
     names = list(scores)
     with _seeded(seed):
@@ -372,6 +376,21 @@ def aggregate_scores(
         )
     out["probability_of_improvement"] = improvement
     return out
+
+
+def _check_scores(scores: Mapping[str, np.ndarray], reps: int) -> None:
+    """Refuse what rliable would fail on deep inside its bootstrap."""
+    if isinstance(reps, bool) or not isinstance(reps, int) or reps < 1:
+        raise ValueError(f"reps must be an integer >= 1, got {reps!r}")
+    shapes = {name: np.shape(matrix) for name, matrix in scores.items()}
+    if not shapes:
+        raise ValueError("no scores to aggregate: pass {name: (runs, tasks) array}")
+    bad = {n: s for n, s in shapes.items() if len(s) != 2 or s[0] < 1 or s[1] < 1}
+    if bad or len({s[1] for s in shapes.values()}) != 1:
+        raise ValueError(
+            f"scores must be (runs, tasks) arrays with the same tasks, got shapes "
+            f"{shapes}"
+        )
 
 
 def _rliable() -> Any:
