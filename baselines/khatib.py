@@ -238,8 +238,13 @@ def khatib_control(
     d: float,
     obstacles: ArrayLike | None = None,
     obstacle_mask: ArrayLike | None = None,
+    *,
+    reference: bool = False,
 ) -> NDArray[np.float64]:
     """Normalised front-point velocity of the potential-field law.
+
+    Runs the compiled form (:mod:`baselines._kernels`, the same velocities to 1e-12)
+    unless ``reference``; :func:`khatib_field` is its definition.
 
     Args:
         formation_error: ``(..., 2)`` [m] ``phi_i``.
@@ -249,10 +254,22 @@ def khatib_control(
         d: [m] repulsion radius.
         obstacles: ``(..., K, 3)`` [m] observed discs, or ``None`` for none.
         obstacle_mask: ``(..., K)`` their mask.
+        reference: evaluate the numpy composition (:func:`khatib_field`, then
+            :func:`~baselines.geometry.normalise`) instead of the compiled kernel.
 
     Returns:
         ``(..., 2)`` [m/s] ``mu F / sqrt(||F||^2 + eps_n)``.
     """
+    if not reference:
+        from baselines._kernels import khatib_velocity
+
+        margin = params.obstacle_margin or 0.5 * d
+        return khatib_velocity(
+            formation_error, relative_positions, desired_relative_positions,
+            params, d, physical_eta(params, d),
+            physical_eta(params, margin, params.eta_obstacle),
+            obstacles, obstacle_mask,
+        )  # fmt: skip
     f = khatib_field(
         formation_error,
         relative_positions,

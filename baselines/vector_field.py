@@ -316,8 +316,13 @@ def vector_field_control(
     d: float,
     obstacles: ArrayLike | None = None,
     obstacle_mask: ArrayLike | None = None,
+    *,
+    reference: bool = False,
 ) -> NDArray[np.float64]:
     """Front-point velocity of eq. (22) with the Sec. 5 normalisation.
+
+    Runs the compiled form (:mod:`baselines._kernels`, the same velocities to 1e-12)
+    unless ``reference``; the array functions of this module are its definition.
 
     Args:
         formation_error: ``(..., 2)`` [m] ``phi_i``.
@@ -328,10 +333,19 @@ def vector_field_control(
         d: [m] repulsion radius.
         obstacles: ``(..., K, 3)`` [m] observed discs, or ``None`` for none.
         obstacle_mask: ``(..., K)`` their mask.
+        reference: evaluate the numpy composition (:func:`composite_field`, then
+            :func:`~baselines.geometry.normalise`) instead of the compiled kernel.
 
     Returns:
         ``(..., 2)`` [m/s] ``mu F_i / sqrt(||F_i||^2 + eps_n)``, length below ``mu``.
     """
+    if not reference:
+        from baselines._kernels import vector_field_velocity
+
+        return vector_field_velocity(
+            formation_error, relative_positions, desired_relative_positions,
+            params, d, obstacles, obstacle_mask,
+        )  # fmt: skip
     f = composite_field(
         formation_error,
         relative_positions,

@@ -1,0 +1,204 @@
+"""Compiled forms of the vector-field and Khatib laws, robot by robot.
+
+The numpy functions of :mod:`baselines.vector_field`, :mod:`baselines.khatib` and
+:mod:`baselines.geometry` are the readable reference; the kernels here compute the
+same velocities (to 1e-12, checked by ``tests/test_baselines_kernels.py``) in one
+serial loop over the robots of a batch, without the temporaries of the array form:
+the coincidence floor of :func:`~baselines.geometry.separations`, the repulsion of
+eq. (9) (or of eq. (6) / eq. (8)), the obstacles' foci, and the Sec. 5
+normalisation with its overflow fallback. ``vector_field_control`` and
+``khatib_control`` run them unless called with ``reference=True``.
+
+Inputs are flattened to rows: ``fe (R, 2)``, ``rel`` and ``desired (R, m, 2)``,
+``obstacles (R, K, 3)`` and ``mask (R, K)`` (``K = 0`` without obstacles).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from baselines.geometry import COINCIDENT_FRACTION
+
+__all__ = ["khatib_velocity", "vector_field_velocity"]
+
+_GRADIENT, _PRINTED = 0, 1
+VARIANTS = {"gradient": _GRADIENT, "printed": _PRINTED}
+
+
+@njit(cache=True, inline="always")
+def _separation(rx, ry, cx, cy, floor):  # pragma: no cover - compiled
+    """``alpha_i - alpha_j`` and its squared length, floored as ``separations``."""
+    ex, ey = -rx, -ry
+    r2 = ex * ex + ey * ey
+    if r2 < floor * floor:
+        fx, fy = -cx, -cy
+        norm = np.sqrt(fx * fx + fy * fy)
+        if norm <= 0.0:
+            fx, fy, norm = 1.0, 0.0, 1.0
+        ex, ey = fx * (floor / norm), fy * (floor / norm)
+        r2 = floor * floor
+    return ex, ey, r2
+
+
+@njit(cache=True, inline="always")
+def _disc(ox, oy, floor):  # pragma: no cover - compiled
+    """``alpha_i - o`` and its squared length, floored as ``obstacle_separations``."""
+    ex, ey = -ox, -oy
+    s2 = ex * ex + ey * ey
+    if s2 < floor * floor:
+        ex, ey, s2 = floor, 0.0, floor * floor
+    return ex, ey, s2
+
+
+@njit(cache=True, error_model="numpy")
+def _normalise(fx, fy, mu, eps_n, out, r):  # pragma: no cover - compiled
+    """Sec. 5 normalisation of row ``r`` as :func:`baselines.geometry.normalise`."""
+    norm2 = fx * fx + fy * fy
+    if np.isfinite(norm2):
+        scale = mu / np.sqrt(norm2 + eps_n)
+        out[r, 0], out[r, 1] = fx * scale, fy * scale
+    else:
+        # A huge field (coincident robots) overflows ||F||^2; its direction is exact.
+        top = max(abs(fx), abs(fy))
+        bx, by = fx / top, fy / top
+        length = np.sqrt(bx * bx + by * by)
+        out[r, 0], out[r, 1] = mu * bx / length, mu * by / length
+
+
+@njit(cache=True, error_model="numpy")
+def _vector_field(fe, rel, desired, obstacles, mask, gains, out):  # pragma: no cover
+    """Eqs. (9), (10), (22) with obstacle foci; ``gains``: k, eta, epsilon, mu, eps_n,
+    d, eta_o, epsilon_o, margin."""
+    k, eta, epsilon, mu, eps_n, d, eta_o, epsilon_o, margin = gains
+    floor, d2 = COINCIDENT_FRACTION * d, d * d
+    floor_o = COINCIDENT_FRACTION * margin
+    for r in range(fe.shape[0]):
+        bx, by = 0.0, 0.0
+        for j in range(rel.shape[1]):
+            ex, ey, r2 = _separation(
+                rel[r, j, 0], rel[r, j, 1], desired[r, j, 0], desired[r, j, 1], floor
+            )
+            if r2 < d2:
+                v = d2 / r2 - 1.0 + epsilon
+                bx += v * (ex - ey)
+                by += v * (ex + ey)
+        fx, fy = k * fe[r, 0] + eta * bx, k * fe[r, 1] + eta * by
+        if obstacles.shape[1]:
+            ox, oy = 0.0, 0.0
+            for o in range(obstacles.shape[1]):
+                ex, ey, s2 = _disc(obstacles[r, o, 0], obstacles[r, o, 1], floor_o)
+                reach = obstacles[r, o, 2] + margin
+                if s2 < reach * reach and mask[r, o] != 0.0:
+                    v = reach * reach / s2 - 1.0 + epsilon_o
+                    ox += v * (ex - ey)
+                    oy += v * (ex + ey)
+            fx, fy = fx + eta_o * ox, fy + eta_o * oy
+        _normalise(fx, fy, mu, eps_n, out, r)
+
+
+@njit(cache=True, inline="always")
+def _khatib_scale(variant, eta, bracket, denominator):  # pragma: no cover - compiled
+    """As ``baselines.khatib._scale``: gradient of eq. (6), or eq. (8) as printed."""
+    if variant == _GRADIENT:
+        return 4.0 * eta * bracket / denominator
+    return eta * bracket * bracket / denominator
+
+
+@njit(cache=True, error_model="numpy")
+def _khatib(fe, rel, desired, obstacles, mask, gains, variant, out):  # pragma: no cover
+    """Eqs. (3)-(8) with obstacle repulsion; ``gains``: k, eta (physical), mu, eps_n,
+    d, eta_o (physical), margin."""
+    k, eta, mu, eps_n, d, eta_o, margin = gains
+    floor, d2 = COINCIDENT_FRACTION * d, d * d
+    floor_o, m2 = COINCIDENT_FRACTION * margin, margin * margin
+    for r in range(fe.shape[0]):
+        fx, fy = k * fe[r, 0], k * fe[r, 1]
+        rx, ry = 0.0, 0.0
+        for j in range(rel.shape[1]):
+            ex, ey, r2 = _separation(
+                rel[r, j, 0], rel[r, j, 1], desired[r, j, 0], desired[r, j, 1], floor
+            )
+            if r2 <= d2:
+                s = _khatib_scale(variant, eta, 1.0 / r2 - 1.0 / d2, r2 * r2)
+                rx += s * ex
+                ry += s * ey
+        fx, fy = fx + rx, fy + ry
+        if obstacles.shape[1]:
+            ox, oy = 0.0, 0.0
+            for o in range(obstacles.shape[1]):
+                ex, ey, s2 = _disc(obstacles[r, o, 0], obstacles[r, o, 1], floor_o)
+                dist = np.sqrt(s2)
+                # Inside a disc the edge distance is floored: push out hard.
+                rho = max(dist - obstacles[r, o, 2], floor_o)
+                if rho <= margin and mask[r, o] != 0.0:
+                    bracket = 1.0 / (rho * rho) - 1.0 / m2
+                    s = _khatib_scale(variant, eta_o, bracket, rho * rho * rho) / dist
+                    ox += s * ex
+                    oy += s * ey
+            fx, fy = fx + ox, fy + oy
+        _normalise(fx, fy, mu, eps_n, out, r)
+
+
+def _rows(
+    fe: NDArray, rel: NDArray, desired: NDArray, obstacles: NDArray | None, mask: NDArray | None
+) -> tuple[tuple[int, ...], tuple[NDArray, ...]]:
+    """Broadcast the law's inputs and flatten their leading axes to rows (float64)."""
+    fe = np.asarray(fe, np.float64)
+    rel = np.asarray(rel, np.float64)
+    desired = np.asarray(desired, np.float64)
+    lead = np.broadcast_shapes(fe.shape[:-1], rel.shape[:-2], desired.shape[:-2])
+    m = np.broadcast_shapes(rel.shape[-2:-1], desired.shape[-2:-1])[0]
+    rows = int(np.prod(lead))
+
+    def flat(a: NDArray, tail: tuple[int, ...]) -> NDArray:
+        return np.ascontiguousarray(np.broadcast_to(a, lead + tail).reshape((rows,) + tail))
+
+    arrays = [flat(fe, (2,)), flat(rel, (m, 2)), flat(desired, (m, 2))]
+    if obstacles is None:
+        arrays += [np.zeros((rows, 0, 3)), np.zeros((rows, 0))]
+    else:
+        obstacles = np.asarray(obstacles, np.float64)
+        count = obstacles.shape[-2]
+        arrays.append(flat(obstacles, (count, 3)))
+        arrays.append(flat(np.asarray(mask, np.float64), (count,)))
+    return lead, tuple(arrays)
+
+
+def vector_field_velocity(fe, rel, desired, params, d, obstacles=None, mask=None) -> NDArray:
+    """Compiled :func:`baselines.vector_field.vector_field_control` (same arguments).
+
+    Returns:
+        ``(..., 2)`` [m/s] the normalised front-point velocity.
+    """
+    lead, arrays = _rows(fe, rel, desired, obstacles, mask)
+    margin = params.obstacle_margin or 0.5 * d
+    gains = (
+        params.k, params.eta, params.epsilon, params.mu, params.eps_n, d,
+        params.eta_obstacle, params.epsilon_obstacle, margin,
+    )  # fmt: skip
+    out = np.empty((arrays[0].shape[0], 2))
+    _vector_field(*arrays, tuple(float(g) for g in gains), out)
+    return out.reshape(lead + (2,))
+
+
+def khatib_velocity(
+    fe, rel, desired, params, d, eta, eta_obstacle, obstacles=None, mask=None
+) -> NDArray:
+    """Compiled :func:`baselines.khatib.khatib_control`.
+
+    Args:
+        eta: [m^6/s or m^8/s] the physical gain for robots (``physical_eta``).
+        eta_obstacle: the physical gain for discs (``physical_eta`` at the margin).
+        Others as :func:`~baselines.khatib.khatib_control`.
+
+    Returns:
+        ``(..., 2)`` [m/s] the normalised front-point velocity.
+    """
+    lead, arrays = _rows(fe, rel, desired, obstacles, mask)
+    margin = params.obstacle_margin or 0.5 * d
+    gains = (params.k, eta, params.mu, params.eps_n, d, eta_obstacle, margin)
+    out = np.empty((arrays[0].shape[0], 2))
+    _khatib(*arrays, tuple(float(g) for g in gains), VARIANTS[params.variant], out)
+    return out.reshape(lead + (2,))

@@ -1,0 +1,117 @@
+"""The compiled analytic laws equal their numpy reference to 1e-12."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import formation_env
+from baselines.khatib import KhatibParams, khatib_control
+from baselines.vector_field import VectorFieldParams, vector_field_control
+
+TOL = 1e-12
+D = 0.2
+VF_PARAMS = {
+    "eps6": VectorFieldParams(),
+    "eps0": VectorFieldParams(epsilon=0.0, epsilon_obstacle=0.0),
+    "margin": VectorFieldParams(k=0.7, eta=2.5, obstacle_margin=0.05, d=0.15),
+}
+KHATIB_PARAMS = {
+    "gradient": KhatibParams(),
+    "printed": KhatibParams(variant="printed"),
+    "physical": KhatibParams(eta=3e-5, scale_to_task=False, obstacle_margin=0.06),
+    "overflow": KhatibParams(eta=1e200, eta_obstacle=1e200, scale_to_task=False),
+}
+LAWS = [(vector_field_control, p) for p in VF_PARAMS.values()] + [
+    (khatib_control, p) for p in KHATIB_PARAMS.values()
+]
+IDS = [f"vf-{k}" for k in VF_PARAMS] + [f"khatib-{k}" for k in KHATIB_PARAMS]
+
+
+def _random_inputs(rng, rows: int, m: int, discs: int) -> dict:
+    """Observations with every edge case of the laws: coincident robots (with and
+    without a desired offset), pairs on the circle ``r = d``, robots inside discs
+    and on a disc's centre, padding slots."""
+    rel = rng.normal(scale=1.2 * D, size=(rows, m, 2))
+    desired = rng.normal(scale=D, size=(rows, m, 2))
+    rel[::7, 0] = 0.0  # coincident front points
+    desired[::14, 0] = 0.0  # ... also sharing a slot
+    rel[3::11, -1] = (D, 0.0)  # exactly on the repulsion circle
+    rel[5::13, 0] = (1e-9, -1e-9)  # closer than the coincidence floor
+    fe = rng.normal(scale=D, size=(rows, 2))
+    obstacles = np.zeros((rows, discs, 3))
+    obstacles[..., :2] = rng.normal(scale=1.5 * D, size=(rows, discs, 2))
+    obstacles[..., 2] = rng.uniform(0.02, 0.2, size=(rows, discs))
+    obstacles[2::9, 0, :2] = 0.0  # a front point on a disc's centre
+    obstacles[4::9, 0, :2] = 0.5 * obstacles[4::9, 0, 2:3]  # inside a disc
+    mask = (rng.uniform(size=(rows, discs)) > 0.2).astype(np.float64)
+    return dict(fe=fe, rel=rel, desired=desired, obstacles=obstacles, mask=mask)
+
+
+def _both(law, params, inputs: dict, obstacles: bool = True):
+    args = (inputs["fe"], inputs["rel"], inputs["desired"], params, D)
+    world = (inputs["obstacles"], inputs["mask"]) if obstacles else ()
+    fast = law(*args, *world)
+    slow = law(*args, *world, reference=True)
+    return fast, slow
+
+
+@pytest.mark.parametrize("law, params", LAWS, ids=IDS)
+@pytest.mark.parametrize("obstacles", [False, True])
+def test_kernel_equals_reference_on_random_observations(law, params, obstacles):
+    rng = np.random.default_rng(5)
+    for m in (1, 2, 9):
+        inputs = _random_inputs(rng, 300, m, 4)
+        fast, slow = _both(law, params, inputs, obstacles)
+        assert fast.shape == slow.shape == (300, 2)
+        assert np.isfinite(fast).all()
+        np.testing.assert_allclose(fast, slow, rtol=0, atol=TOL)
+
+
+@pytest.mark.parametrize("law, params", LAWS, ids=IDS)
+def test_kernel_keeps_the_leading_axes_and_broadcasts(law, params):
+    rng = np.random.default_rng(6)
+    inputs = _random_inputs(rng, 24, 3, 2)
+    shaped = {k: v.reshape((4, 6) + v.shape[1:]) for k, v in inputs.items()}
+    shaped["desired"] = shaped["desired"][0]  # (6, 3, 2), shared by every batch row
+    fast, slow = _both(law, params, shaped)
+    assert fast.shape == slow.shape == (4, 6, 2)
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=TOL)
+
+
+def test_no_other_robot_is_the_attractive_law_alone():
+    params = VF_PARAMS["eps6"]
+    fe = np.array([[0.03, -0.04]])
+    none = np.zeros((1, 0, 2))
+    fast = vector_field_control(fe, none, none, params, D)
+    slow = vector_field_control(fe, none, none, params, D, reference=True)
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=TOL)
+
+
+SCENARIOS = ["triangle", "crowd10", "paper_exp2", "obstacle_field", "corridor"]
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize("name", ["vector_field", "vector_field_eps0", "khatib"])
+def test_controllers_act_through_the_kernel_on_real_observations(scenario, name):
+    env = formation_env.vector_env(4, scenario=scenario)
+    controller = formation_env.load_controller(name, env)
+    law = vector_field_control if "vector" in name else khatib_control
+    variants = [controller.law_params]
+    if name == "khatib":
+        variants.append(dataclasses.replace(controller.law_params, variant="printed"))
+    obs, _ = env.reset(seed=11)
+    for _ in range(40):
+        fe = controller.field(obs, "formation_error")
+        rel = controller.field(obs, "relative_positions")
+        des = controller.field(obs, "desired_relative_positions")
+        world = {}
+        if "obstacles" in controller._fields:
+            world = {k: controller.field(obs, k) for k in ("obstacles", "obstacle_mask")}
+        for params in variants:
+            fast = law(fe, rel, des, params, controller.d, **world)
+            slow = law(fe, rel, des, params, controller.d, **world, reference=True)
+            np.testing.assert_allclose(fast, slow, rtol=0, atol=TOL)
+        obs, *_ = env.step(controller.act_batch(obs))
