@@ -141,28 +141,38 @@ def _khatib(fe, rel, desired, obstacles, mask, gains, variant, out):  # pragma: 
         _normalise(fx, fy, mu, eps_n, out, r)
 
 
+_NO_DISCS = np.zeros((1, 0, 3))
+_NO_MASK = np.zeros((1, 0))
+
+
+def _flat(a: NDArray, lead: tuple[int, ...], tail: tuple[int, ...]) -> NDArray:
+    """``a`` broadcast to ``lead + tail`` as C-contiguous rows ``(R,) + tail``."""
+    if a.shape != lead + tail:
+        a = np.broadcast_to(a, lead + tail)
+    return np.ascontiguousarray(a.reshape((-1,) + tail))
+
+
 def _rows(
     fe: NDArray, rel: NDArray, desired: NDArray, obstacles: NDArray | None, mask: NDArray | None
 ) -> tuple[tuple[int, ...], tuple[NDArray, ...]]:
-    """Broadcast the law's inputs and flatten their leading axes to rows (float64)."""
+    """Broadcast the law's inputs and flatten their leading axes to rows (float64).
+
+    Inputs that already agree (the controllers' decoded fields) are only viewed.
+    """
     fe = np.asarray(fe, np.float64)
     rel = np.asarray(rel, np.float64)
     desired = np.asarray(desired, np.float64)
-    lead = np.broadcast_shapes(fe.shape[:-1], rel.shape[:-2], desired.shape[:-2])
-    m = np.broadcast_shapes(rel.shape[-2:-1], desired.shape[-2:-1])[0]
-    rows = int(np.prod(lead))
-
-    def flat(a: NDArray, tail: tuple[int, ...]) -> NDArray:
-        return np.ascontiguousarray(np.broadcast_to(a, lead + tail).reshape((rows,) + tail))
-
-    arrays = [flat(fe, (2,)), flat(rel, (m, 2)), flat(desired, (m, 2))]
+    lead = fe.shape[:-1]
+    if rel.shape[:-2] != lead or desired.shape != rel.shape:
+        lead = np.broadcast_shapes(lead, rel.shape[:-2], desired.shape[:-2])
+    m = max(rel.shape[-2], desired.shape[-2])
+    arrays = [_flat(fe, lead, (2,)), _flat(rel, lead, (m, 2)), _flat(desired, lead, (m, 2))]
     if obstacles is None:
-        arrays += [np.zeros((rows, 0, 3)), np.zeros((rows, 0))]
-    else:
-        obstacles = np.asarray(obstacles, np.float64)
-        count = obstacles.shape[-2]
-        arrays.append(flat(obstacles, (count, 3)))
-        arrays.append(flat(np.asarray(mask, np.float64), (count,)))
+        return lead, (*arrays, _NO_DISCS, _NO_MASK)
+    obstacles = np.asarray(obstacles, np.float64)
+    count = obstacles.shape[-2]
+    arrays.append(_flat(obstacles, lead, (count, 3)))
+    arrays.append(_flat(np.asarray(mask, np.float64), lead, (count,)))
     return lead, tuple(arrays)
 
 
