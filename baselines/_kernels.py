@@ -15,6 +15,8 @@ Inputs are flattened to rows: ``fe (R, 2)``, ``rel`` and ``desired (R, m, 2)``,
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
@@ -149,7 +151,7 @@ def _flat(a: NDArray, lead: tuple[int, ...], tail: tuple[int, ...]) -> NDArray:
     """``a`` broadcast to ``lead + tail`` as C-contiguous rows ``(R,) + tail``."""
     if a.shape != lead + tail:
         a = np.broadcast_to(a, lead + tail)
-    return np.ascontiguousarray(a.reshape((-1,) + tail))
+    return np.ascontiguousarray(a.reshape((math.prod(lead),) + tail))
 
 
 def _rows(
