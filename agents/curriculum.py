@@ -17,7 +17,6 @@ curricula; each stage's exact settings are in its ``model.json`` (``command``,
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -182,12 +181,11 @@ def _get(name: str) -> Curriculum:
 
 def _finished(run_dir: Path) -> bool:
     """A stage whose ``model.json`` holds the final evaluation ended."""
-    meta = run_dir / "model.json"
-    if not meta.is_file():
-        return False
+    from agents.model_file import ModelLoadError, read_metadata
+
     try:
-        return "evaluation" in json.loads(meta.read_text())
-    except (OSError, ValueError):
+        return "evaluation" in read_metadata(run_dir / "model.zip")
+    except ModelLoadError:  # missing or torn: the stage runs (or resumes) again
         return False
 
 
@@ -231,7 +229,9 @@ def run_curriculum(name: str, **common: Any) -> Any:
     result = None
     for cfg in stage_configs(name, **common):
         if _finished(cfg.run_dir):
-            meta = json.loads((cfg.run_dir / "model.json").read_text())
+            from agents.model_file import read_metadata
+
+            meta = read_metadata(cfg.run_dir / "model.zip")
             result = RunResult(cfg.run_dir / "model.zip", meta, None)
             continue
         result = train(replace(cfg, resume=cfg.run_dir.exists()))
