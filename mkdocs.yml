@@ -66,6 +66,7 @@ nav:
       - Where the paper and the computation disagree: disagreements.md
       - Corrections to the paper's claims: paper_findings.md
   - Training: training.md
+  - ONNX policies: onnx.md
   - BenchMARL: benchmarl.md
   - Benchmark:
       - formation-bench: benchmark.md
