@@ -1,4 +1,6 @@
-"""Seeded evaluation of any controller on the batched core (DESIGN section 5 metrics).
+"""Seeded evaluation of any controller on the batched core.
+
+The metrics are those of docs/environment.md, "Metrics".
 
 Episode ``k`` of an evaluation with ``seed = s`` starts as ``parallel_env`` reset with
 ``seed = s + k``, so every controller meets the same starts. Rates are fractions of the

@@ -1,9 +1,9 @@
 """The compiled task kernel: metrics, rewards, episode accumulators, observations.
 
 After a dynamics model has moved the robots (``formation_env.dynamics``), one pass
-per environment computes, from the true poses, everything DESIGN section 5 defines
-per step (front points, pairwise distances, formation errors, collisions), the
-rewards and terminations, the episode accumulators, and writes the observation from
+per environment computes, from the true poses, every per-step metric of
+docs/environment.md, "Metrics" (front points, pairwise distances, formation errors,
+collisions), the rewards and terminations, the episode accumulators, and writes the observation from
 the measured (optionally noisy) poses. The loop over environments is ``prange`` in
 :func:`task_parallel` and a plain loop in :func:`task_serial`; both run the same
 per-environment code (:func:`_task_env`), so one environment of a batch and a lone
@@ -295,7 +295,11 @@ def _observe(b, rs, poses, noise, geom, tp, template, obs):
 
 @njit(**INLINE)
 def _rewards(b, actions, rs, agent_out, env_out, tp, rewards):
-    """Per-robot rewards (README, "Rewards"); returns their mean over robots."""
+    """Per-robot rewards; returns their mean over robots.
+
+    The terms are those of docs/environment.md, "Actions, dynamics, observations,
+    rewards".
+    """
     n = rs.shape[1]
     reached = env_out[b, M_REACHED]
     total = 0.0

@@ -1,4 +1,4 @@
-"""The metric registry: each metric of DESIGN section 5 declared once.
+"""The metric registry: each metric of docs/environment.md, "Metrics", declared once.
 
 A :class:`Metric` says what a metric is (name, unit, meaning), how an episode's value
 is made from the steps (its accumulator) and how the benchmark aggregates the

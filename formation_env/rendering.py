@@ -81,12 +81,14 @@ def _import_pygame(render_mode: str) -> Any:
     """Import pygame lazily; headless-safe for ``rgb_array``."""
     # Keep pygame's banner out of users' logs.
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-    if render_mode == "rgb_array" and not (
-        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
-    ):
-        # Offscreen drawing needs no display, but SDL may still probe for one; the
-        # dummy driver keeps that probe from failing on a headless machine. Only set
-        # where there is no display anyway, so a later window is not disabled.
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        # With no display, SDL probes its drivers one by one, and the Wayland probe
+        # prints "XDG_RUNTIME_DIR is invalid" (into Gymnasium's check_env, which
+        # renders every mode) before a window-less fallback takes over. The dummy
+        # driver is that fallback without the probe: "rgb_array" draws offscreen as
+        # ever, and "human" paces its frames with no window to show them in. Only set
+        # where there is no display anyway (and never over the user's own choice), so
+        # a window is never disabled.
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     try:
         import pygame
@@ -128,7 +130,8 @@ class Renderer:
         task: the env's :class:`~formation_env.task.TaskInfo` (formation, ``d``,
             ``ell``, robot geometry, ``dt``).
         render_mode: ``"rgb_array"`` (return frames, no display needed) or
-            ``"human"`` (show a window, paced at ``render_fps``).
+            ``"human"`` (show a window, paced at ``render_fps``; on a machine with
+            no display, SDL's dummy driver: frames paced, no window).
         size: frame width and height [px].
         render_fps: window frame rate in ``"human"`` mode [1/s]; default
             ``round(1 / task.dt)`` (the env's ``metadata["render_fps"]``).

@@ -1,8 +1,10 @@
 """Rendering: rgb_array frames through every shell, videos, and the optional extra.
 
-Everything draws offscreen; "human" mode is never opened here.
+Everything draws offscreen; "human" mode is opened only in a subprocess without a
+display, as a headless check (Gymnasium's check_env renders every mode) opens it.
 """
 
+import os
 import subprocess
 import sys
 import warnings
@@ -145,6 +147,58 @@ def test_rendering_module_import_does_not_load_pygame():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == "False"
+
+
+def _headless_env() -> dict[str, str]:
+    """This process's environment as a machine without any display has it."""
+    env = dict(os.environ)
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER", "XDG_RUNTIME_DIR"):
+        env.pop(name, None)
+    return env
+
+
+def test_human_mode_without_a_display_prints_nothing():
+    # SDL's Wayland probe printed "XDG_RUNTIME_DIR is invalid" to stderr (from C, so
+    # only a subprocess sees it) when human mode was opened on a headless machine.
+    code = (
+        "import formation_env\n"
+        "env = formation_env.parallel_env(scenario='pair', render_mode='human')\n"
+        "env.reset(seed=0)\n"
+        "env.step({a: [0.5, 0.0] for a in env.agents})\n"
+        "env.render()\n"
+        "import pygame\n"
+        "print(pygame.display.get_driver())\n"
+        "env.close()\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=_headless_env(),
+        timeout=300,
+    )
+    assert out.stdout.strip().splitlines()[-1] == "dummy"
+    assert out.stderr == "", out.stderr
+
+
+def test_a_display_or_the_users_driver_is_left_alone():
+    code = (
+        "import formation_env.rendering as r, os\n"
+        "r._import_pygame('human')\n"
+        "print(os.environ.get('SDL_VIDEODRIVER'))\n"
+    )
+    cases = (({"DISPLAY": ":99"}, "None"), ({"SDL_VIDEODRIVER": "x11"}, "x11"))
+    for extra, expected in cases:
+        out = subprocess.run(
+            [sys.executable, "-c", code],
+            capture_output=True,
+            text=True,
+            check=True,
+            env={**_headless_env(), **extra},
+            timeout=300,
+        )
+        assert out.stdout.strip() == expected, extra
 
 
 def _frames(count=6, size=64):

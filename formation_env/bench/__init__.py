@@ -3,8 +3,9 @@
 Controllers are found by name through the ``formation_env.controllers`` entry points
 (or as ``"module:attr"``), so this package never imports ``baselines`` or ``agents``.
 Episode ``e`` of a scenario starts from seed ``seed + e`` for every controller; episodes
-run in fixed chunks on ``vector_env``; metrics are the env's own (README, "Metrics"),
-aggregated into one row per controller and scenario (README, "Benchmark").
+run in fixed chunks on ``vector_env``; metrics are the env's own
+(docs/environment.md, "Metrics"), aggregated into one row per controller and scenario
+(docs/benchmark.md, "Outputs").
 
 Use from Python::
 

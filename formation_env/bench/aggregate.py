@@ -1,4 +1,6 @@
-"""From episode records to summary rows and the Markdown table (README, "Benchmark").
+"""From episode records to summary rows and the Markdown table.
+
+The row format is documented in docs/benchmark.md, "Outputs".
 
 One row per controller and scenario, built from the metric registry
 (:mod:`formation_env.metrics`): each metric's ``aggregate`` says how its episode values
@@ -56,7 +58,7 @@ def row_metrics() -> tuple[Metric, ...]:
 
 
 def row_keys() -> tuple[str, ...]:
-    """The row keys of ``summary.json`` (README, "Benchmark"), in order.
+    """The row keys of ``summary.json`` (docs/benchmark.md, "Outputs"), in order.
 
     Identity, one key per aggregated metric, ``steps_per_s``, then the Wilson
     intervals of the rates. Rows also carry ``status`` (``"ok"``, ``"failed"`` or

@@ -10,9 +10,9 @@ finishes), one ``("trace", (row, episode, arrays))`` per traced episode, and fin
 (``SystemExit`` included) ends its chunk with an error message; it never raises out of
 :func:`run_chunk`.
 
-The metrics in a record are the env's own (``infos["formation_episode"]``, README,
-"Metrics"), copied, never recomputed: one field per metric of the registry
-(:func:`formation_env.metrics.episode_metrics`).
+The metrics in a record are the env's own (``infos["formation_episode"]``,
+docs/environment.md, "Metrics"), copied, never recomputed: one field per metric of
+the registry (:func:`formation_env.metrics.episode_metrics`).
 """
 
 from __future__ import annotations
