@@ -3,8 +3,8 @@
 After a dynamics model has moved the robots (``formation_env.dynamics``), one pass
 per environment computes, from the true poses, every per-step metric of
 docs/environment.md, "Metrics" (front points, pairwise distances, formation errors,
-collisions), the rewards and terminations, the episode accumulators, and writes the observation from
-the measured (optionally noisy) poses. The loop over environments is ``prange`` in
+collisions), the rewards and terminations, the episode accumulators, and writes the
+observation from the measured (optionally noisy) poses. The loop over environments is ``prange`` in
 :func:`task_parallel` and a plain loop in :func:`task_serial`; both run the same
 per-environment code (:func:`_task_env`), so one environment of a batch and a lone
 environment compute the same numbers, bit for bit.
