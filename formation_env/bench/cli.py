@@ -384,11 +384,10 @@ def _run(args: argparse.Namespace, config: BenchConfig, command: str) -> int:
 
 
 def _report(result) -> int:
-    from formation_env.bench.aggregate import markdown_table
+    from formation_env.bench.aggregate import terminal_table
 
     rows = result.summary["rows"]
-    table = markdown_table(rows)
-    print(table.split("### All metrics", 1)[0].rstrip())
+    print(terminal_table(rows))  # 100 columns; the full table is in summary.md
     for row in rows:
         if row["status"] == "failed":
             _warn(f"{row['controller']} on {row['scenario']} failed: {row['error']}")
