@@ -93,7 +93,9 @@ def _bias_act(y, bias, tanh):  # pragma: no cover - compiled
             y[r, j] = _tanh(value) if tanh else value
 
 
-def _dense(x: np.ndarray, weight_t: np.ndarray, bias: np.ndarray, tanh: bool) -> np.ndarray:
+def _dense(
+    x: np.ndarray, weight_t: np.ndarray, bias: np.ndarray, tanh: bool
+) -> np.ndarray:
     """``act(x @ weight_t + bias)`` float32, the product in single-thread blocks."""
     inputs, width = weight_t.shape
     y = np.empty((len(x), width), dtype=_F)
@@ -143,7 +145,7 @@ def _tanh_mlp(module: Any) -> list[tuple[np.ndarray, np.ndarray]] | None:
     layers = list(module)
     if len(layers) % 2 or not all(
         isinstance(a, nn.Linear) and isinstance(b, nn.Tanh)
-        for a, b in zip(layers[::2], layers[1::2])
+        for a, b in zip(layers[::2], layers[1::2], strict=True)
     ):
         return None
     return [_linear(a) for a in layers[::2]]
@@ -317,9 +319,11 @@ _CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _stamp(policy: Any) -> tuple[int, ...]:
-    """Versions of the policy's tensors: any in-place update (an optimiser step,
-    ``load_state_dict``) changes one, so a compiled copy of older weights is never
-    used."""
+    """Versions of the policy's tensors.
+
+    Any in-place update (an optimiser step, ``load_state_dict``) changes one, so a
+    compiled copy of older weights is never used.
+    """
     return tuple(p._version for p in policy.parameters())
 
 

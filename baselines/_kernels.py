@@ -71,8 +71,10 @@ def _normalise(fx, fy, mu, eps_n, out, r):  # pragma: no cover - compiled
 
 @njit(cache=True, error_model="numpy")
 def _vector_field(fe, rel, desired, obstacles, mask, gains, out):  # pragma: no cover
-    """Eqs. (9), (10), (22) with obstacle foci; ``gains``: k, eta, epsilon, mu, eps_n,
-    d, eta_o, epsilon_o, margin."""
+    """Eqs. (9), (10), (22) with obstacle foci, row by row.
+
+    ``gains``: k, eta, epsilon, mu, eps_n, d, eta_o, epsilon_o, margin.
+    """
     k, eta, epsilon, mu, eps_n, d, eta_o, epsilon_o, margin = gains
     floor, d2 = COINCIDENT_FRACTION * d, d * d
     floor_o = COINCIDENT_FRACTION * margin
@@ -110,8 +112,10 @@ def _khatib_scale(variant, eta, bracket, denominator):  # pragma: no cover - com
 
 @njit(cache=True, error_model="numpy")
 def _khatib(fe, rel, desired, obstacles, mask, gains, variant, out):  # pragma: no cover
-    """Eqs. (3)-(8) with obstacle repulsion; ``gains``: k, eta (physical), mu, eps_n,
-    d, eta_o (physical), margin."""
+    """Eqs. (3)-(8) with obstacle repulsion, row by row.
+
+    ``gains``: k, eta (physical), mu, eps_n, d, eta_o (physical), margin.
+    """
     k, eta, mu, eps_n, d, eta_o, margin = gains
     floor, d2 = COINCIDENT_FRACTION * d, d * d
     floor_o, m2 = COINCIDENT_FRACTION * margin, margin * margin
@@ -155,7 +159,11 @@ def _flat(a: NDArray, lead: tuple[int, ...], tail: tuple[int, ...]) -> NDArray:
 
 
 def _rows(
-    fe: NDArray, rel: NDArray, desired: NDArray, obstacles: NDArray | None, mask: NDArray | None
+    fe: NDArray,
+    rel: NDArray,
+    desired: NDArray,
+    obstacles: NDArray | None,
+    mask: NDArray | None,
 ) -> tuple[tuple[int, ...], tuple[NDArray, ...]]:
     """Broadcast the law's inputs and flatten their leading axes to rows (float64).
 
@@ -168,7 +176,11 @@ def _rows(
     if rel.shape[:-2] != lead or desired.shape != rel.shape:
         lead = np.broadcast_shapes(lead, rel.shape[:-2], desired.shape[:-2])
     m = max(rel.shape[-2], desired.shape[-2])
-    arrays = [_flat(fe, lead, (2,)), _flat(rel, lead, (m, 2)), _flat(desired, lead, (m, 2))]
+    arrays = [
+        _flat(fe, lead, (2,)),
+        _flat(rel, lead, (m, 2)),
+        _flat(desired, lead, (m, 2)),
+    ]
     if obstacles is None:
         return lead, (*arrays, _NO_DISCS, _NO_MASK)
     obstacles = np.asarray(obstacles, np.float64)
@@ -178,7 +190,9 @@ def _rows(
     return lead, tuple(arrays)
 
 
-def vector_field_velocity(fe, rel, desired, params, d, obstacles=None, mask=None) -> NDArray:
+def vector_field_velocity(
+    fe, rel, desired, params, d, obstacles=None, mask=None
+) -> NDArray:
     """Compiled :func:`baselines.vector_field.vector_field_control` (same arguments).
 
     Returns:
@@ -201,9 +215,15 @@ def khatib_velocity(
     """Compiled :func:`baselines.khatib.khatib_control`.
 
     Args:
+        fe: ``(..., 2)`` [m] ``phi_i``.
+        rel: ``(..., m, 2)`` [m] ``alpha_j - alpha_i``.
+        desired: ``(..., m, 2)`` [m] ``c_ij``.
+        params: the law's :class:`~baselines.khatib.KhatibParams`.
+        d: [m] repulsion radius.
         eta: [m^6/s or m^8/s] the physical gain for robots (``physical_eta``).
         eta_obstacle: the physical gain for discs (``physical_eta`` at the margin).
-        Others as :func:`~baselines.khatib.khatib_control`.
+        obstacles: ``(..., K, 3)`` [m] observed discs, or ``None``.
+        mask: ``(..., K)`` their mask.
 
     Returns:
         ``(..., 2)`` [m/s] the normalised front-point velocity.

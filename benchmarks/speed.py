@@ -1,6 +1,6 @@
 """Speed benchmark: formation_env next to MPE2, VMAS and navground, interleaved.
 
-Six sections, each printed as a Markdown table; every ratio compares figures taken in
+Seven sections, each printed as a Markdown table; every ratio compares figures taken in
 the same run, one thread per side, with the sides timed alternately in rounds
 (A, B, A, B, ...) so that drifts of the machine (frequency scaling, other load) hit
 both alike; each figure is the best round.
@@ -24,6 +24,11 @@ both alike; each figure is the best round.
 (f) The numba cold compile (empty ``NUMBA_CACHE_DIR``) and the warm start (cache
     filled): ``import formation_env``, ``vector_env(...).reset()``, one ``step()``, in
     fresh subprocesses.
+(g) The controllers' cost in default settings: ``act_batch`` plus ``step`` of
+    ``vector_env(16, scenario="crowd30")`` per controller, as a multiple of
+    ``vector_field``'s, in a fresh process with none of the thread variables set
+    (none of this script's either) and one other busy process beside it: the
+    regression check of the thread clash between numba, OpenMP, BLAS and torch.
 
 mpe2, vmas and navground are optional peers of this script, not dependencies of the
 package (``pip install mpe2 vmas navground``); a missing one is skipped with a message. Run
@@ -70,6 +75,14 @@ THREADS_BATCH = 8192
 LOOP_SCENARIOS = ("triangle", "crowd10", "crowd30")
 LOOP_BATCH = (1, 16, 64, 256, 1024)
 LOOP_BATCH_QUICK = (16, 256)
+COST_CONTROLLERS = ("vector_field", "khatib", "cbf", "ppo", "residual_ppo")
+COST_SCENARIO = "crowd30"
+COST_BATCH = 16
+DEFAULT_THREAD_VARS = (
+    "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
+    "NUMBA_THREADING_LAYER", "OMP_WAIT_POLICY", "GOMP_SPINCOUNT",
+)  # fmt: skip
+"""Variables that section (g) removes: it measures what a user's plain script gets."""
 MAX_CYCLES = 1000
 """Episode length [steps] of (a)-(c); episodes that end are reset while timed."""
 DT = 0.01
@@ -82,6 +95,7 @@ TARGETS = {
     "vector": {(1024, 10): 5.0, (8192, 10): 5.0, (8192, 3): 5.0},
     "threads": 1.7,
     "loop": 1.0,
+    "controllers": 5.0,
 }
 """The speed targets of the core rewrite (ratios); reported, never asserted."""
 
@@ -676,6 +690,95 @@ def section_compile(warm_runs: int = 2) -> dict[str, Any]:
     return {"cold": cold, "warm": warm, "cache_kb": size / 1024}
 
 
+# ------------------------------------------------- (g) controllers in default settings
+COST_PROBE = """
+import json, sys, time
+import numpy as np
+import formation_env
+names, scenario, batch, rounds, steps = json.loads(sys.argv[1])
+env = formation_env.vector_env(batch, scenario=scenario)
+controllers, notes = {}, {}
+for name in names:
+    try:
+        controllers[name] = formation_env.load_controller(name, env)
+    except Exception as exc:  # a controller without its extra is reported, not fatal
+        notes[name] = f"{type(exc).__name__}: {exc}"
+obs, _ = env.reset(seed=0)
+
+def run(controller, k):
+    global obs
+    start = time.perf_counter()
+    for _ in range(k):
+        obs, *_ = env.step(controller.act_batch(obs))
+    return k / (time.perf_counter() - start)
+
+for c in controllers.values():
+    run(c, 3)
+best = dict.fromkeys(controllers, 0.0)
+for _ in range(rounds):
+    for name, c in controllers.items():
+        best[name] = max(best[name], run(c, steps))
+print(json.dumps({"rates": best, "notes": notes}))
+"""
+
+
+def section_controllers(
+    controllers: Sequence[str] = COST_CONTROLLERS,
+    scenario: str = COST_SCENARIO,
+    batch: int = COST_BATCH,
+    rounds: int = 3,
+    steps: int = 100,
+    busy: bool = True,
+) -> dict[str, Any]:
+    """(g) Each controller's ``act_batch`` plus ``step`` next to ``vector_field``'s.
+
+    Runs in a fresh process without any of ``DEFAULT_THREAD_VARS`` (what a user's
+    own script gets), with one other busy process beside it when ``busy``; the
+    controllers are timed in interleaved rounds of ``steps`` batch-steps.
+
+    Args:
+        controllers: controller names; the first is the reference (``vector_field``).
+        scenario: scenario of ``vector_env``.
+        batch: its ``num_envs``.
+        rounds: interleaved rounds; each figure is the best round.
+        steps: batch-steps per controller per round.
+        busy: start ``python -c "while True: pass"`` beside it (ended afterwards).
+
+    Returns:
+        ``rows`` (``controller``, ``batch_steps_per_s``, ``cost`` as a multiple of
+        the first controller's, ``note``) and the settings, with ``busy_pid``.
+    """
+    env = {k: v for k, v in os.environ.items() if k not in DEFAULT_THREAD_VARS}
+    spec = json.dumps([list(controllers), scenario, batch, rounds, steps])
+    hog = None
+    if busy:
+        hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", COST_PROBE, spec],
+            env=env, check=True, capture_output=True, text=True,
+        )  # fmt: skip
+    finally:
+        if hog is not None:
+            hog.kill()
+            hog.wait()
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    rates, notes = out["rates"], out["notes"]
+    reference = rates.get(controllers[0])
+    rows = []
+    for name in controllers:
+        rate = rates.get(name)
+        cost = reference / rate if rate and reference else None
+        rows.append(
+            {"controller": name, "batch_steps_per_s": rate, "cost": cost,
+             "note": notes.get(name)}
+        )  # fmt: skip
+    return {
+        "scenario": scenario, "num_envs": batch, "rounds": rounds, "steps": steps,
+        "busy": busy, "busy_pid": hog.pid if hog else None, "rows": rows,
+    }  # fmt: skip
+
+
 # ---------------------------------------------------------------------- reporting
 def _cpu_model() -> str:
     try:
@@ -907,6 +1010,35 @@ def _md_compile(comp: dict[str, Any] | None) -> list[str]:
     return out
 
 
+def _md_controllers(cost: dict[str, Any] | None) -> list[str]:
+    if not cost:
+        return []
+    beside = "one other busy process beside it" if cost["busy"] else "no other load"
+    out = [
+        "",
+        f"(g) Controllers in default settings (no thread variables, {beside}): "
+        f"`act_batch` + `step` of `vector_env({cost['num_envs']}, "
+        f'scenario="{cost["scenario"]}")`, batch-steps/s, best of '
+        f"{cost['rounds']} interleaved rounds:",
+        "",
+        "| controller | batch-steps/s | cost vs first | target |",
+        "|:---|---:|---:|:---|",
+    ]
+    limit = TARGETS["controllers"]
+    for r in cost["rows"]:
+        c = r["cost"]
+        verdict = (
+            "-" if c is None else f"<= {limit:g}x: {'met' if c <= limit else 'missed'}"
+        )
+        ratio = "-" if c is None else f"{c:.2f}x"
+        note = f" ({r['note']})" if r["note"] else ""
+        out.append(
+            f"| {r['controller']}{note} | {_fmt(r['batch_steps_per_s'])} | {ratio} | "
+            f"{verdict} |"
+        )
+    return out
+
+
 def markdown(result: dict[str, Any]) -> str:
     """The run as Markdown: command and machine, then one table per section."""
     s = result["settings"]
@@ -919,6 +1051,7 @@ def markdown(result: dict[str, Any]) -> str:
     out += _md_loop(result.get("loop", []))
     out += _md_train(result.get("train"))
     out += _md_compile(result.get("compile"))
+    out += _md_controllers(result.get("controllers"))
     return "\n".join(out)
 
 
@@ -979,6 +1112,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if "f" in want:
         result["compile"] = section_compile()
         _log(f"[f compile] {result['compile']}")
+    if "g" in want:
+        result["controllers"] = section_controllers(rounds=r, steps=args.cost_steps)
+        _log(f"[g controllers] {result['controllers']['rows']}")
     result["settings"]["wall_s"] = time.perf_counter() - start
     result["settings"]["load_after"] = load()
     return result
@@ -991,7 +1127,7 @@ def _parser() -> argparse.ArgumentParser:
     add("--json", metavar="PATH", help="also write the results as JSON")
     add("--rounds", type=int, default=None, help="interleaved rounds (3; quick 1)")
     add("--seconds", type=float, default=None, help="s per side per round (1.5)")
-    add("--sections", default="abcdef", help="sections to run (default abcdef)")
+    add("--sections", default="abcdefg", help="sections to run (default abcdefg)")
     add("--max-gb", type=float, default=None, help="memory bound of (b) configs")
     add("--no-mpe", action="store_true", help="skip MPE2")
     add("--no-vmas", action="store_true", help="skip VMAS")
@@ -1020,6 +1156,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args.loop_batches = LOOP_BATCH_QUICK if args.quick else LOOP_BATCH
     args.loop_work = 50_000 if args.quick else 200_000
     args.train_timesteps = 40_000 if args.quick else 200_000
+    args.cost_steps = 30 if args.quick else 100
     result = run(args)
     print(markdown(result))
     if args.json:

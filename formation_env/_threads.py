@@ -67,7 +67,7 @@ def configure() -> str:
 
 
 def threading_layer() -> str:
-    """numba's layer if launched, else the configured one (``"default"``: numba's order)."""
+    """The layer numba runs (or, before its first launch, the configured one)."""
     if _launched():
         return numba.threading_layer()
     return str(numba.config.THREADING_LAYER).lower()

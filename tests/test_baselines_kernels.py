@@ -109,7 +109,9 @@ def test_controllers_act_through_the_kernel_on_real_observations(scenario, name)
         des = controller.field(obs, "desired_relative_positions")
         world = {}
         if "obstacles" in controller._fields:
-            world = {k: controller.field(obs, k) for k in ("obstacles", "obstacle_mask")}
+            world = {
+                k: controller.field(obs, k) for k in ("obstacles", "obstacle_mask")
+            }
         for params in variants:
             fast = law(fe, rel, des, params, controller.d, **world)
             slow = law(fe, rel, des, params, controller.d, **world, reference=True)

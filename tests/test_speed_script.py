@@ -118,6 +118,28 @@ def test_compile_section(speed):
     assert comp["cache_kb"] > 0.0
 
 
+def test_controllers_section_in_default_settings(speed):
+    pytest.importorskip("baselines.presets")
+    learned = _installed("stable-baselines3")
+    names = ["vector_field", "khatib"] + (["ppo"] if learned else [])
+    cost = speed.section_controllers(names, "triangle", 2, rounds=1, steps=2)
+    rows = {r["controller"]: r for r in cost["rows"]}
+    assert list(rows) == names
+    assert rows["vector_field"]["cost"] == pytest.approx(1.0)
+    for r in rows.values():
+        assert _positive(r["batch_steps_per_s"]) and _positive(r["cost"])
+        assert r["note"] is None
+    # The busy process beside the probe is ended afterwards.
+    with pytest.raises(ProcessLookupError):
+        os.kill(cost["busy_pid"], 0)
+    text = speed._md_controllers(cost)
+    assert any("(g) Controllers in default settings" in line for line in text)
+    missing = speed.section_controllers(
+        ["vector_field", "no_such_law"], "triangle", 2, 1, 2, busy=False
+    )
+    assert missing["rows"][1]["cost"] is None and missing["rows"][1]["note"]
+
+
 def test_markdown_and_json(speed, tmp_path, capsys):
     args = speed._parser().parse_args(["--quick", "--no-vmas-collide"])
     assert args.quick and not args.vmas_collide

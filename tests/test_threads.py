@@ -33,7 +33,11 @@ def _probe(env_vars: dict, before: str = "", after: str = "", threads: int = 1) 
     env.update(env_vars)
     code = PROBE.format(before=before, after=after, threads=threads)
     run = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300
+        [sys.executable, "-c", code],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert run.returncode == 0, run.stderr
     return json.loads(run.stdout.strip().splitlines()[-1])
