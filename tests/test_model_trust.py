@@ -19,7 +19,7 @@ pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 
 import torch  # noqa: E402
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from stable_baselines3.common import policies  # noqa: E402
 
@@ -380,6 +380,7 @@ FIELDS = sorted(read_metadata(pretrained()[("triangle", "residual_ppo")]))
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
+@example(changes={"base": f"{SENTINEL}:boom", "base_params": {"cmd": "x"}})
 @given(
     changes=st.dictionaries(
         st.sampled_from([*FIELDS, "hook"]), JSON, min_size=1, max_size=4
