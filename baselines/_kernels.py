@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from baselines.geometry import COINCIDENT_FRACTION
 
-__all__ = ["khatib_velocity", "vector_field_velocity"]
+__all__ = ["cbf_velocity", "khatib_velocity", "vector_field_velocity"]
 
 _GRADIENT, _PRINTED = 0, 1
 VARIANTS = {"gradient": _GRADIENT, "printed": _PRINTED}
@@ -233,4 +233,171 @@ def khatib_velocity(
     gains = (params.k, eta, params.mu, params.eps_n, d, eta_obstacle, margin)
     out = np.empty((arrays[0].shape[0], 2))
     _khatib(*arrays, tuple(float(g) for g in gains), VARIANTS[params.variant], out)
+    return out.reshape(lead + (2,))
+
+
+# ---------------------------------------------------------------- the CBF filter
+_FEAS_TOL = 1e-12
+_KEEP = 6
+_PADDING_B = 1e30
+
+
+@njit(cache=True)
+def _nearest(a, b, keep):  # pragma: no cover - compiled
+    """Indices of the ``keep`` lines nearest the origin, nearest first (``_nearest_lines``)."""
+    dist = np.empty(b.shape[0])
+    for j in range(b.shape[0]):
+        dist[j] = b[j] / np.sqrt(a[j, 0] * a[j, 0] + a[j, 1] * a[j, 1])
+    return np.argsort(dist)[:keep]
+
+
+@njit(cache=True, inline="always")
+def _feasible(ux, uy, a, b, scale):  # pragma: no cover - compiled
+    """Whether ``u`` keeps every constraint ``a_j^T u <= b_j`` to the tolerance."""
+    for j in range(b.shape[0]):
+        if ux * a[j, 0] + uy * a[j, 1] - b[j] > _FEAS_TOL * scale[j]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _one_active(ux, uy, a, b, scale, slack, near):  # pragma: no cover - compiled
+    """The nearest feasible projection onto one constraint line, as ``project_qp``."""
+    best, bx, by = np.inf, 0.0, 0.0
+    for t in near:
+        if slack[t] <= 0.0:
+            continue
+        norm2 = a[t, 0] * a[t, 0] + a[t, 1] * a[t, 1]
+        step = slack[t] / norm2
+        cx, cy = ux - step * a[t, 0], uy - step * a[t, 1]
+        dist = step * step * norm2
+        if dist < best and _feasible(cx, cy, a, b, scale):
+            best, bx, by = dist, cx, cy
+    return best < np.inf, bx, by
+
+
+@njit(cache=True)
+def _two_active(ux, uy, a, b, scale, near):  # pragma: no cover - compiled
+    """The nearest KKT vertex of two constraint lines, as ``cbf._two_active``."""
+    best, bx, by = np.inf, 0.0, 0.0
+    k = near.shape[0]
+    for qi in range(k):
+        for qj in range(qi + 1, k):
+            i, j = near[qi], near[qj]
+            g11 = a[i, 0] * a[i, 0] + a[i, 1] * a[i, 1]
+            g22 = a[j, 0] * a[j, 0] + a[j, 1] * a[j, 1]
+            g12 = a[i, 0] * a[j, 0] + a[i, 1] * a[j, 1]
+            r1 = a[i, 0] * ux + a[i, 1] * uy - b[i]
+            r2 = a[j, 0] * ux + a[j, 1] * uy - b[j]
+            det = g11 * g22 - g12 * g12
+            if not det > 1e-12 * g11 * g22:
+                continue
+            lam1 = (g22 * r1 - g12 * r2) / det
+            lam2 = (g11 * r2 - g12 * r1) / det
+            if lam1 < 0.0 or lam2 < 0.0:
+                continue
+            cx = ux - lam1 * a[i, 0] - lam2 * a[j, 0]
+            cy = uy - lam1 * a[i, 1] - lam2 * a[j, 1]
+            gap = (cx - ux) * (cx - ux) + (cy - uy) * (cy - uy)
+            if gap < best and _feasible(cx, cy, a, b, scale):
+                best, bx, by = gap, cx, cy
+    return best < np.inf, bx, by
+
+
+@njit(cache=True, inline="always")
+def _cbf_rows(rel, desired, obstacles, mask, r, gains, a, b):  # pragma: no cover
+    """Constraints of row ``r`` (``cbf_constraints``, then ``obstacle_constraints``)."""
+    gamma, radius, margin = gains[1], gains[4], gains[5]
+    floor, floor_o = COINCIDENT_FRACTION * radius, COINCIDENT_FRACTION * margin
+    m = rel.shape[1]
+    for j in range(m):
+        ex, ey, r2 = _separation(
+            rel[r, j, 0], rel[r, j, 1], desired[r, j, 0], desired[r, j, 1], floor
+        )
+        a[j, 0], a[j, 1] = -2.0 * ex, -2.0 * ey
+        b[j] = 0.5 * gamma * (r2 - radius * radius)
+    for o in range(obstacles.shape[1]):
+        if mask[r, o] != 0.0:
+            ex, ey, s2 = _disc(obstacles[r, o, 0], obstacles[r, o, 1], floor_o)
+            reach = obstacles[r, o, 2] + margin
+            a[m + o, 0], a[m + o, 1] = -2.0 * ex, -2.0 * ey
+            b[m + o] = gamma * (s2 - reach * reach)
+        else:
+            a[m + o, 0], a[m + o, 1], b[m + o] = 1.0, 0.0, _PADDING_B
+
+
+@njit(cache=True, error_model="numpy")
+def _cbf(fe, rel, desired, obstacles, mask, gains, out, how, a, b):  # pragma: no cover
+    """The barrier QP of every row; rows the closed forms leave get ``how = 3``.
+
+    ``gains``: k, gamma, mu, eps_n, safety radius ``d + margin``, obstacle margin.
+    ``a`` ``(R, M, 2)`` and ``b`` ``(R, M)`` receive the constraints (for DAQP).
+    """
+    k, mu, eps_n = gains[0], gains[2], gains[3]
+    total = a.shape[1]
+    scale = np.empty(total)
+    slack = np.empty(total)
+    for r in range(fe.shape[0]):
+        _normalise(k * fe[r, 0], k * fe[r, 1], mu, eps_n, out, r)
+        ux, uy = out[r, 0], out[r, 1]
+        how[r] = 0
+        if total == 0:
+            continue
+        _cbf_rows(rel, desired, obstacles, mask, r, gains, a[r], b[r])
+        todo = False
+        for j in range(total):
+            scale[j] = 1.0 + abs(b[r, j])
+            slack[j] = a[r, j, 0] * ux + a[r, j, 1] * uy - b[r, j]
+            todo = todo or slack[j] > _FEAS_TOL * scale[j]
+        if not todo:
+            continue
+        near = _nearest(a[r], b[r], min(_KEEP, total))
+        found, vx, vy = _one_active(ux, uy, a[r], b[r], scale, slack, near)
+        how[r] = 1
+        if not found:
+            found, vx, vy = _two_active(ux, uy, a[r], b[r], scale, near)
+            how[r] = 2
+        if not found:
+            how[r] = 3
+            continue
+        # Inside a circle the escape speed may exceed mu: keep the direction only.
+        speed = np.sqrt(vx * vx + vy * vy)
+        shrink = min(1.0, mu / max(speed, 1e-300))
+        out[r, 0], out[r, 1] = vx * shrink, vy * shrink
+
+
+def cbf_velocity(fe, rel, desired, params, d, obstacles=None, mask=None) -> NDArray:
+    """Compiled :func:`baselines.cbf.cbf_control`; DAQP (Python) for what remains.
+
+    The nominal input, the constraints, the feasibility test and the one- and
+    two-constraint closed forms run compiled; the rows they leave (conflicting
+    constraints, degenerate geometry: rare) go to ``baselines.cbf._daqp`` as in the
+    numpy form.
+
+    Args:
+        fe: ``(..., 2)`` [m] ``phi_i``.
+        rel: ``(..., m, 2)`` [m] ``alpha_j - alpha_i``.
+        desired: ``(..., m, 2)`` [m] ``c_ij``.
+        params: the law's :class:`~baselines.cbf.CBFParams`.
+        d: [m] safety radius before ``params.margin``.
+        obstacles: ``(..., K, 3)`` [m] observed discs, or ``None``.
+        mask: ``(..., K)`` their mask.
+
+    Returns:
+        ``(..., 2)`` [m/s] the filtered velocity, ``||u|| <= mu``.
+    """
+    from baselines.cbf import _daqp
+
+    lead, arrays = _rows(fe, rel, desired, obstacles, mask)
+    rows, total = arrays[0].shape[0], arrays[1].shape[1] + arrays[3].shape[1]
+    margin = params.obstacle_margin or 0.5 * d
+    gains = (params.k, params.gamma, params.mu, params.eps_n, d + params.margin, margin)
+    out = np.empty((rows, 2))
+    how = np.empty(rows, np.int64)
+    a, b = np.empty((rows, total, 2)), np.empty((rows, total))
+    _cbf(*arrays, tuple(float(g) for g in gains), out, how, a, b)
+    for r in np.flatnonzero(how == 3):
+        u, _ = _daqp(out[r].copy(), a[r], b[r])
+        speed = np.sqrt(u @ u)
+        out[r] = u * min(1.0, params.mu / max(speed, 1e-300))
     return out.reshape(lead + (2,))

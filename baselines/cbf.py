@@ -300,8 +300,14 @@ def cbf_control(
     d: float,
     obstacles: ArrayLike | None = None,
     obstacle_mask: ArrayLike | None = None,
+    *,
+    reference: bool = False,
 ) -> NDArray[np.float64]:
     """Filtered front-point velocity: normalised ``k phi_i`` through the barrier QP.
+
+    Runs the compiled form (:func:`baselines._kernels.cbf_velocity`: the same
+    velocities to 1e-12, DAQP still called from Python for the rare rows the closed
+    forms leave) unless ``reference``; this module's array functions define it.
 
     Args:
         formation_error: ``(..., 2)`` [m] ``phi_i``.
@@ -311,10 +317,19 @@ def cbf_control(
         d: [m] safety radius before ``params.margin`` is added.
         obstacles: ``(..., K, 3)`` [m] observed discs, or ``None`` for none.
         obstacle_mask: ``(..., K)`` their mask.
+        reference: evaluate the numpy composition (:func:`project_qp` on
+            :func:`cbf_constraints`) instead of the compiled kernel.
 
     Returns:
         ``(..., 2)`` [m/s] velocity with ``||u|| <= mu``.
     """
+    if not reference:
+        from baselines._kernels import cbf_velocity
+
+        return cbf_velocity(
+            formation_error, relative_positions, desired_relative_positions,
+            params, d, obstacles, obstacle_mask,
+        )  # fmt: skip
     u_nom = normalise(
         params.k * np.asarray(formation_error, np.float64), params.mu, params.eps_n
     )

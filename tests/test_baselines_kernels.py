@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import formation_env
+from baselines.cbf import CBFParams, cbf_control
 from baselines.khatib import KhatibParams, khatib_control
 from baselines.vector_field import VectorFieldParams, vector_field_control
 
@@ -24,10 +25,20 @@ KHATIB_PARAMS = {
     "physical": KhatibParams(eta=3e-5, scale_to_task=False, obstacle_margin=0.06),
     "overflow": KhatibParams(eta=1e200, eta_obstacle=1e200, scale_to_task=False),
 }
-LAWS = [(vector_field_control, p) for p in VF_PARAMS.values()] + [
-    (khatib_control, p) for p in KHATIB_PARAMS.values()
-]
-IDS = [f"vf-{k}" for k in VF_PARAMS] + [f"khatib-{k}" for k in KHATIB_PARAMS]
+CBF_PARAMS = {
+    "default": CBFParams(),
+    "margin": CBFParams(gamma=7.0, margin=0.01, obstacle_margin=0.04, k=0.5),
+}
+LAWS = (
+    [(vector_field_control, p) for p in VF_PARAMS.values()]
+    + [(khatib_control, p) for p in KHATIB_PARAMS.values()]
+    + [(cbf_control, p) for p in CBF_PARAMS.values()]
+)
+IDS = (
+    [f"vf-{k}" for k in VF_PARAMS]
+    + [f"khatib-{k}" for k in KHATIB_PARAMS]
+    + [f"cbf-{k}" for k in CBF_PARAMS]
+)
 
 
 def _random_inputs(rng, rows: int, m: int, discs: int) -> dict:
@@ -94,11 +105,11 @@ SCENARIOS = ["triangle", "crowd10", "paper_exp2", "obstacle_field", "corridor"]
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
-@pytest.mark.parametrize("name", ["vector_field", "vector_field_eps0", "khatib"])
+@pytest.mark.parametrize("name", ["vector_field", "vector_field_eps0", "khatib", "cbf"])
 def test_controllers_act_through_the_kernel_on_real_observations(scenario, name):
     env = formation_env.vector_env(4, scenario=scenario)
     controller = formation_env.load_controller(name, env)
-    law = vector_field_control if "vector" in name else khatib_control
+    law = {"khatib": khatib_control, "cbf": cbf_control}.get(name, vector_field_control)
     variants = [controller.law_params]
     if name == "khatib":
         variants.append(dataclasses.replace(controller.law_params, variant="printed"))
