@@ -1,24 +1,35 @@
 """Figures of a benchmark run (matplotlib, imported here only; no pyplot, no GUI).
 
-* ``plots/rates.png``: every rate of the metric registry (success, collision,
-  violation, trapped, livelock, ...) per scenario and controller, with Wilson 95 %
-  intervals as error bars; sized for a printed page;
-* ``plots/min_distance.png``: the smallest inter-robot (front-point) distance over
-  ``d`` against time, first episode of each row, with the lines ``d`` and ``0.98 d``;
+A figure with more panels than a page holds is split into pages: ``<name>.png`` when
+one page suffices, else ``<name>_1.png``, ``<name>_2.png``, ... (scenarios in run
+order; :func:`page_names`).
+
+* ``plots/rates*.png``: every rate of the metric registry (success, collision,
+  violation, trapped, livelock, ...) in percent, one row of panels per scenario
+  (:data:`RATE_ROWS_PER_PAGE` a page), one dot per controller with its Wilson 95 %
+  interval as a bar;
+* ``plots/min_distance*.png``: the smallest inter-robot (front-point) distance over
+  ``d`` against time, first episode of each row, with the lines ``d`` (1.0) and
+  ``0.98 d`` (the violation threshold); each panel's y-range is its own, from the
+  data's lowest value to at most :data:`RATIO_TOP`, so the region near ``d`` is
+  resolved;
 * ``plots/trajectories/<scenario>.png``: front-point paths of the traced episodes,
   one panel per controller on shared axes, with the goal formation (placed at the
   final centroid) and circles of diameter ``d`` around the final front points
   (two circles overlap exactly when two robots are closer than ``d``);
-* ``plots/time_to_formation.png``: time-to-formation distributions of the successful
-  episodes.
+* ``plots/time_to_formation*.png``: time-to-formation distributions of the
+  successful episodes, controllers down each scenario's panel.
 
-Colours are the Okabe-Ito palette (distinguishable with every common colour-vision
-deficiency); controllers also differ by marker. Every figure is written atomically.
+Controllers keep one style in every figure (:func:`controller_styles`): up to
+:data:`MAX_DISTINCT` controllers differ in colour, marker and dash, more differ in
+the colour and dash pair. Legends sit outside the axes and titles are wrapped to the
+figure width. Every figure is written atomically.
 """
 
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -28,25 +39,52 @@ import numpy as np
 from formation_env.bench.layout import Layout
 from formation_env.bench.storage import atomic_writer
 
-__all__ = ["write_plots", "PALETTE"]
+__all__ = [
+    "write_plots",
+    "build_figures",
+    "controller_styles",
+    "page_names",
+    "PALETTE",
+    "MAX_DISTINCT",
+    "RATE_ROWS_PER_PAGE",
+    "PANELS_PER_PAGE",
+    "RATIO_TOP",
+]
 
 PALETTE = (
-    "#0072B2",  # blue
-    "#E69F00",  # orange
-    "#009E73",  # bluish green
-    "#CC79A7",  # reddish purple
-    "#56B4E9",  # sky blue
-    "#D55E00",  # vermillion
-    "#000000",  # black
-    "#F0E442",  # yellow (last: faint on white)
+    "#0072B2",  # blue          (Okabe-Ito)
+    "#E69F00",  # orange        (Okabe-Ito)
+    "#009E73",  # bluish green  (Okabe-Ito)
+    "#CC79A7",  # reddish purple (Okabe-Ito)
+    "#56B4E9",  # sky blue      (Okabe-Ito)
+    "#D55E00",  # vermillion    (Okabe-Ito)
+    "#000000",  # black         (Okabe-Ito)
+    "#8C564B",  # brown         (tab10)
+    "#7F7F7F",  # grey          (tab10)
+    "#9467BD",  # purple        (tab10)
+    "#BCBD22",  # olive         (tab10)
+    "#882255",  # wine          (Tol's muted)
 )
-"""Okabe & Ito's colour-blind-safe palette, in the order it is used."""
-_MARKERS = ("o", "s", "D", "^", "v", "P", "X", "*")
-_TITLES = {"violation": "violation (< 0.98 d)"}
+"""Twelve colours, Okabe & Ito's colour-blind-safe seven first, in the order used."""
+_MARKERS = ("o", "s", "D", "^", "v", "P", "X", "*", "<", ">", "h", "p")
+_DASHES = ("-", "--", "-.", ":")
+MAX_DISTINCT = len(PALETTE)
+"""Controllers that get a colour, a marker and a dash pattern each their own."""
+RATE_ROWS_PER_PAGE = 4
+"""Scenarios (rows of panels) per page of ``rates*.png``."""
+PANELS_PER_PAGE = 9
+"""Scenario panels (3 x 3) per page of ``min_distance*.png`` and
+``time_to_formation*.png``."""
+RATIO_TOP = 2.0
+"""Highest ``min distance / d`` shown [-]: the start, far apart, is cut off so that
+the region near ``d`` keeps the panel's height."""
+_TITLES = {"violation": "violation\n(< 0.98 d)"}
 _PAGE_WIDTH = 7.0
 """Figure width [in] of the page-wide figures: a printed page less its margins."""
 _DPI = 200
-_FONT = {"font.size": 8, "axes.titlesize": 9, "legend.fontsize": 8}
+_FONT = {"font.size": 8, "axes.titlesize": 8, "legend.fontsize": 7}
+_CHAR_WIDTH = 0.55
+"""Mean glyph width of the sans-serif font [em], to wrap titles to a width."""
 
 
 def _matplotlib() -> Any:
@@ -73,17 +111,61 @@ def _save(fig: Any, path: Path) -> None:
         fig.savefig(handle, format="png", dpi=_DPI)
 
 
-def _style(index: int) -> dict[str, Any]:
-    """Colour and marker of the ``index``-th controller."""
-    return {
-        "color": PALETTE[index % len(PALETTE)],
-        "marker": _MARKERS[(index // len(PALETTE) + index) % len(_MARKERS)],
-    }
+def controller_styles(controllers: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """The colour, marker and line style of each controller, by its position.
+
+    Args:
+        controllers: controller labels in the run's order (the order of the rows).
+
+    Returns:
+        ``{label: {"color", "marker", "ls"}}``; the first :data:`MAX_DISTINCT`
+        controllers differ in all three, later ones repeat a colour with another dash.
+    """
+    styles = {}
+    for i, label in enumerate(dict.fromkeys(controllers)):
+        lap = i // len(PALETTE)
+        styles[label] = {
+            "color": PALETTE[i % len(PALETTE)],
+            "marker": _MARKERS[(i + lap) % len(_MARKERS)],
+            "ls": _DASHES[(i + lap) % len(_DASHES)],
+        }
+    return styles
 
 
-def _grid(count: int, most: int = 4) -> tuple[int, int]:
+def page_names(stem: str, pages: int) -> list[str]:
+    """File names of a figure of ``pages`` pages: ``stem.png`` or ``stem_1.png`` ..."""
+    if pages <= 1:
+        return [f"{stem}.png"]
+    return [f"{stem}_{k}.png" for k in range(1, pages + 1)]
+
+
+def _chunks(items: Sequence[Any], size: int) -> list[list[Any]]:
+    return [list(items[i : i + size]) for i in range(0, len(items), size)] or [[]]
+
+
+def _grid(count: int, most: int = 3) -> tuple[int, int]:
     cols = max(1, min(most, count))
-    return math.ceil(count / cols), cols
+    return max(1, math.ceil(count / cols)), cols
+
+
+def _wrap(text: str, width_in: float, size_pt: float) -> str:
+    """``text`` broken into lines that fit ``width_in`` inches at ``size_pt``."""
+    chars = max(20, int(width_in * 72 / (size_pt * _CHAR_WIDTH)))
+    return "\n".join(
+        textwrap.fill(part, chars, break_on_hyphens=False) for part in text.split("\n")
+    )
+
+
+def _fit(label: str, width_in: float, size_pt: float) -> str:
+    """A controller label broken after ``:`` or ``.`` (else cut) to fit a width."""
+    chars = max(8, int(width_in * 72 / (size_pt * _CHAR_WIDTH)))
+    lines = []
+    while len(label) > chars:
+        cut = max(label.rfind(":", 0, chars), label.rfind(".", 0, chars)) + 1
+        cut = cut if cut > 0 else chars
+        lines.append(label[:cut])
+        label = label[cut:]
+    return "\n".join([*lines, label])
 
 
 def _rate_metrics(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
@@ -91,62 +173,49 @@ def _rate_metrics(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
     from formation_env.bench.aggregate import row_metrics
 
     keys = set().union(*(row.keys() for row in rows)) if rows else set()
+    # Titles of at most 12 characters a line: six panels share a page's width.
     return [
-        (m.row_key, _TITLES.get(m.name, m.name.replace("_", " ")))
+        (m.row_key, _TITLES.get(m.name) or textwrap.fill(m.name.replace("_", " "), 12))
         for m in row_metrics()
         if m.aggregate == "rate" and m.row_key in keys
     ]
 
 
-def _rates(rows, controllers, scenarios, path: Path) -> None:
-    # Dots with Wilson 95 % error bars, scenarios down, one panel per rate: the
-    # intervals show which differences the episodes can resolve.
+def _rate_cell(ax, by_key, key, scenario, controllers, styles) -> None:
+    # One line per controller, top down: dot the rate, bar its Wilson interval.
+    for j, label in enumerate(controllers):
+        row = by_key.get((label, scenario)) or {}
+        value, interval = row.get(key), row.get(f"{key}_ci95")
+        if value is None:
+            continue
+        color = styles[label]["color"]
+        if interval is not None:
+            ax.plot([100 * v for v in interval], [j, j], color=color, lw=1.4)
+        marker = styles[label]["marker"]
+        ax.plot(100 * value, j, ls="none", ms=3.5, color=color, marker=marker)
+    ax.set_xlim(-4, 104)
+    ax.set_xticks([0, 50, 100])
+    ax.set_ylim(len(controllers) - 0.5, -0.5)
+    ax.grid(axis="x", alpha=0.3)
+
+
+def _rates_page(rows, controllers, scenarios, styles) -> Any:
     by_key = {(r["controller"], r["scenario"]): r for r in rows}
     rates = _rate_metrics(rows)
-    n_rows, n_cols = _grid(len(rates), most=2)
-    band = max(0.26, 0.075 * len(controllers))  # inches per scenario
-    fig = _figure(_PAGE_WIDTH, 0.7 + n_rows * (0.45 + band * len(scenarios)))
-    axes = fig.subplots(n_rows, n_cols, squeeze=False, sharey=True).ravel()
-    offsets = np.linspace(-0.3, 0.3, len(controllers)) if len(controllers) > 1 else [0]
-    for ax, (key, title) in zip(axes, rates, strict=False):
-        for j, label in enumerate(controllers):
-            for i, scenario in enumerate(scenarios):
-                row = by_key.get((label, scenario)) or {}
-                value, interval = row.get(key), row.get(f"{key}_ci95")
-                if value is None:
-                    continue
-                y = i + offsets[j]
-                if interval is not None:
-                    ax.plot(
-                        [100 * interval[0], 100 * interval[1]],
-                        [y, y],
-                        color=_style(j)["color"],
-                        lw=1.2,
-                        solid_capstyle="butt",
-                    )
-                ax.plot(100 * value, y, ls="none", ms=4, **_style(j))
-        ax.set_title(f"{title} [%]")
-        ax.set_xlim(-3, 103)
-        ax.set_xticks(range(0, 101, 25))
-        ax.grid(axis="x", alpha=0.3)
-        for i in range(1, len(scenarios)):
-            ax.axhline(i - 0.5, color="0.85", lw=0.6)
-    for ax in axes[len(rates) :]:
-        ax.set_visible(False)
-    axes[0].set_yticks(range(len(scenarios)), scenarios)
-    axes[0].set_ylim(len(scenarios) - 0.5, -0.5)
-    handles = [
-        axes[0].plot([], [], ls="-", ms=4, **_style(j))[0]
-        for j in range(len(controllers))
-    ]
-    fig.legend(
-        handles,
-        controllers,
-        loc="outside upper center",
-        ncols=min(6, len(controllers)),
-        title="dot: rate; bar: Wilson 95 % interval",
-    )
-    _save(fig, path)
+    band = 0.3 + 0.13 * max(3, len(controllers))  # inches per scenario row
+    fig = _figure(_PAGE_WIDTH, 0.45 + band * len(scenarios))
+    fig.suptitle("Rates [%] per scenario: dot, the rate; bar, its Wilson 95 % interval")
+    subfigs = np.atleast_1d(fig.subfigures(len(scenarios), 1))
+    for subfig, scenario in zip(subfigs, scenarios, strict=True):
+        n_agents = next(r["n_agents"] for r in rows if r["scenario"] == scenario)
+        subfig.suptitle(f"{scenario} (n = {n_agents})", fontweight="bold")
+        axes = np.atleast_1d(subfig.subplots(1, max(1, len(rates)), sharey=True))
+        for ax, (key, title) in zip(axes, rates, strict=False):
+            _rate_cell(ax, by_key, key, scenario, controllers, styles)
+            ax.set_title(title)
+        axes[0].set_yticks(range(len(controllers)), controllers)
+        axes[0].tick_params(axis="y", labelsize=6.5)
+    return fig
 
 
 def _load_trace(path: Path) -> dict[str, np.ndarray] | None:
@@ -157,7 +226,8 @@ def _load_trace(path: Path) -> dict[str, np.ndarray] | None:
 
 
 def _controller_legend(fig: Any, axes: Sequence[Any], controllers: Sequence[str]):
-    # Every controller once, even one that only some scenarios have (a learned one).
+    # Every controller once, even one that only some scenarios have (a learned one),
+    # outside the axes, above them.
     legend: dict[str, Any] = {}
     for ax in axes:
         for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
@@ -170,25 +240,39 @@ def _controller_legend(fig: Any, axes: Sequence[Any], controllers: Sequence[str]
             [legend[k] for k in labels],
             labels,
             loc="outside upper center",
-            ncols=min(6, len(labels)),
+            ncols=min(4, len(labels)),
         )
 
 
-def _min_distance(traces, controllers, scenarios, path: Path) -> None:
-    n_rows, n_cols = _grid(len(scenarios), most=3)
-    fig = _figure(_PAGE_WIDTH, 0.8 + 1.9 * n_rows)
-    axes = fig.subplots(n_rows, n_cols, squeeze=False, sharey=True).ravel()
+def _ratio_range(ax: Any, lowest: float, highest: float) -> None:
+    """A y-range from the lowest ratio (at most 0.95) to at most :data:`RATIO_TOP`."""
+    low = min(lowest, 0.95)
+    high = min(max(highest, 1.1), RATIO_TOP)
+    pad = 0.05 * (high - low)
+    ax.set_ylim(max(0.0, low - pad), high + pad)
+
+
+def _min_distance_page(traces, controllers, scenarios, styles) -> Any:
+    n_rows, n_cols = _grid(len(scenarios))
+    fig = _figure(_PAGE_WIDTH, 1.0 + 2.0 * n_rows)
+    axes = np.atleast_1d(fig.subplots(n_rows, n_cols, squeeze=False).ravel())
     for ax, scenario in zip(axes, scenarios, strict=False):
-        for j, label in enumerate(controllers):
+        lowest, highest = 1.0, 1.0
+        for label in controllers:
             trace = traces.get((label, scenario, 0))
             if trace is None:
                 continue
             ratio = trace["min_distance"] / float(trace["d"])
+            style = styles[label]
             ax.plot(
-                trace["time_s"], ratio, color=_style(j)["color"], label=label, lw=1.1
+                trace["time_s"], ratio, color=style["color"], ls=style["ls"],
+                label=label, lw=1.0,
             )
-        ax.axhline(1.0, color="k", ls="--", lw=0.9, label="d")
-        ax.axhline(0.98, color="k", ls=":", lw=0.8, label="0.98 d")
+            lowest = min(lowest, float(np.nanmin(ratio)))
+            highest = max(highest, float(np.nanmax(ratio)))
+        ax.axhline(1.0, color="0.45", ls=(0, (6, 2)), lw=0.8, label="d (1.0)")
+        ax.axhline(0.98, color="#D55E00", ls=(0, (1, 1)), lw=0.9, label="0.98 d")
+        _ratio_range(ax, lowest, highest)
         ax.set_title(f"{scenario} (episode 0)")
         ax.set_xlabel("time [s]")
         ax.grid(alpha=0.3)
@@ -197,7 +281,7 @@ def _min_distance(traces, controllers, scenarios, path: Path) -> None:
     for ax in axes[len(scenarios) :]:
         ax.set_visible(False)
     _controller_legend(fig, axes[: len(scenarios)], controllers)
-    _save(fig, path)
+    return fig
 
 
 def _front_points(trace: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -236,8 +320,7 @@ def _obstacles(ax: Any, scenario: str) -> None:
         ax.add_patch(Circle((x, y), radius, color="0.7", lw=0, zorder=0))
 
 
-def _trajectory_panel(ax, traces, label, scenario, episodes) -> None:
-    styles = ("-", "--", ":", "-.")
+def _trajectory_panel(ax, traces, label, scenario, episodes, side) -> None:
     last = None
     for k, episode in enumerate(episodes):
         trace = traces.get((label, scenario, episode))
@@ -246,14 +329,14 @@ def _trajectory_panel(ax, traces, label, scenario, episodes) -> None:
         points = _front_points(trace)  # (T, n, 2) [m]
         for i in range(points.shape[1]):
             color = PALETTE[i % len(PALETTE)]
-            ax.plot(*points[:, i].T, color=color, ls=styles[k % 4], lw=0.9)
+            ax.plot(*points[:, i].T, color=color, ls=_DASHES[k % 4], lw=0.9)
             ax.plot(*points[0, i], "o", color=color, ms=3)
             ax.plot(*points[-1, i], "s", color=color, ms=4, mfc="none")
         last = (trace, points)
     if last is not None:
         _goal(ax, *last)
     _obstacles(ax, scenario)
-    ax.set_title(label)
+    ax.set_title(_fit(label, side - 0.1, 8))
     ax.grid(alpha=0.3)
 
 
@@ -274,19 +357,20 @@ def _equal_limits(ax: Any, traces: Mapping, scenario: str) -> None:
     ax.set_aspect("equal", adjustable="box")  # shared: every panel follows
 
 
-def _trajectories(traces, controllers, scenario, episodes, path: Path) -> bool:
+def _trajectories(traces, controllers, scenario, episodes) -> Any | None:
     present = [
         c for c in controllers if any((c, scenario, e) in traces for e in episodes)
     ]
     if not present:
-        return False
-    n_rows, n_cols = _grid(len(present), most=3)
+        return None
+    n_rows, n_cols = _grid(len(present), most=3 if len(present) <= 9 else 4)
     side = min(2.6, _PAGE_WIDTH / n_cols)
-    fig = _figure(side * n_cols, 0.7 + side * n_rows)
+    width = max(side * n_cols, 3.0)  # room for the title beside a single panel
+    fig = _figure(width, 1.0 + side * n_rows)
     axes = fig.subplots(n_rows, n_cols, squeeze=False, sharex=True, sharey=True)
     axes = axes.ravel()
     for ax, label in zip(axes, present, strict=False):
-        _trajectory_panel(ax, traces, label, scenario, episodes)
+        _trajectory_panel(ax, traces, label, scenario, episodes, side)
     _equal_limits(axes[0], traces, scenario)
     for ax in axes[len(present) :]:
         ax.set_visible(False)
@@ -295,54 +379,63 @@ def _trajectories(traces, controllers, scenario, episodes, path: Path) -> bool:
     for ax in axes[len(present) - n_cols : len(present)]:
         ax.set_xlabel("x [m]")
     shown = ", ".join(str(e) for e in episodes[:4])
-    fig.suptitle(
-        f"{scenario}: front-point paths of episodes {shown} (-, --, :, -.); o start, "
-        f"square end;\n+ goal formation (at the final centroid); dashed circles of "
-        f"diameter d (overlap: closer than d) in the last episode",
-        fontsize=8,
+    dashes = ", ".join(_DASHES[: min(4, len(episodes))])
+    caption = (
+        f"{scenario}: front-point paths of episodes {shown} ({dashes})\n"
+        f"o start, square end, + goal formation (at the final centroid); dashed "
+        f"circles of diameter d (overlap: closer than d) in the last episode"
     )
-    _save(fig, path)
-    return True
+    fig.suptitle(_wrap(caption, width - 0.2, 8), fontsize=8)
+    return fig
 
 
-def _time_to_formation(records, controllers, scenarios, path: Path) -> None:
-    n_rows, n_cols = _grid(len(scenarios), most=3)
-    fig = _figure(_PAGE_WIDTH, 0.6 + 2.2 * n_rows)
-    axes = fig.subplots(n_rows, n_cols, squeeze=False).ravel()
+def _times(records, label: str, scenario: str) -> list[float]:
+    return [
+        r["time_to_formation_s"]
+        for r in records
+        if r["controller"] == label
+        and r["scenario"] == scenario
+        and r.get("success")
+        and r.get("time_to_formation_s") is not None
+    ]
+
+
+def _time_panel(ax, records, controllers, scenario, styles) -> None:
+    # Controllers down the panel, as in rates*.png: one box and its dots per row.
+    for k, label in enumerate(controllers):
+        times = _times(records, label, scenario)
+        if not times:
+            continue
+        color = styles[label]["color"]
+        # The interquartile range as a wide pale bar, the median as a tick (drawn by
+        # hand: boxplot's orientation keyword changed between matplotlib versions).
+        q1, median, q3 = np.percentile(times, [25, 50, 75])
+        ax.plot([q1, q3], [k, k], color=color, lw=5, alpha=0.3, solid_capstyle="butt")
+        ax.plot(median, k, ls="none", marker="|", color=color, ms=9, mew=1.5)
+        # Jitter from the episode order only, so the figure is reproducible.
+        jitter = (np.arange(len(times)) % 7 - 3) * 0.05
+        marker = styles[label]["marker"]
+        ax.plot(times, k + jitter, ls="none", marker=marker, color=color, ms=2.5)
+    ax.set_ylim(len(controllers) - 0.5, -0.5)
+    ax.set_title(scenario)
+    ax.set_xlabel("time to formation [s]")
+    ax.grid(axis="x", alpha=0.3)
+
+
+def _time_to_formation_page(records, controllers, scenarios, styles) -> Any:
+    n_rows, n_cols = _grid(len(scenarios))
+    band = 0.7 + 0.13 * max(3, len(controllers))
+    fig = _figure(_PAGE_WIDTH, 0.4 + band * n_rows)
+    axes = fig.subplots(n_rows, n_cols, squeeze=False, sharey=True).ravel()
     for ax, scenario in zip(axes, scenarios, strict=False):
-        for k, label in enumerate(controllers):
-            times = [
-                r["time_to_formation_s"]
-                for r in records
-                if r["controller"] == label
-                and r["scenario"] == scenario
-                and r.get("success")
-                and r.get("time_to_formation_s") is not None
-            ]
-            if not times:
-                continue
-            color = _style(k)["color"]
-            if len(times) > 1:
-                ax.boxplot(
-                    [times],
-                    positions=[k],
-                    widths=0.6,
-                    showfliers=False,
-                    medianprops={"color": color},
-                )
-            # Jitter from the episode order only, so the figure is reproducible.
-            jitter = (np.arange(len(times)) % 7 - 3) * 0.05
-            ax.plot(k + jitter, times, ".", color=color, ms=4, alpha=0.8)
-        ax.set_xticks(range(len(controllers)), controllers, rotation=30, ha="right")
-        ax.set_xlim(-0.6, len(controllers) - 0.4)
-        ax.set_title(scenario)
-        ax.grid(axis="y", alpha=0.3)
+        _time_panel(ax, records, controllers, scenario, styles)
+    axes[0].set_yticks(range(len(controllers)), controllers)
     for ax in axes[::n_cols]:
-        ax.set_ylabel("time to formation [s]")
+        ax.tick_params(axis="y", labelsize=6.5)
     for ax in axes[len(scenarios) :]:
         ax.set_visible(False)
     fig.suptitle("Time to formation of successful episodes")
-    _save(fig, path)
+    return fig
 
 
 def _traces(layout: Layout, controllers, scenarios) -> tuple[dict, list[int]]:
@@ -357,6 +450,77 @@ def _traces(layout: Layout, controllers, scenarios) -> tuple[dict, list[int]]:
     return traces, episodes
 
 
+def _paged(stem: str, scenarios, per_page: int, draw) -> dict[str, Any]:
+    pages = _chunks(scenarios, per_page)
+    return {
+        name: draw(page)
+        for name, page in zip(page_names(stem, len(pages)), pages, strict=True)
+    }
+
+
+def build_figures(
+    summary: Mapping[str, Any], records: Sequence[Mapping[str, Any]], out: Path
+) -> dict[Path, Any]:
+    """The figures of a run, unsaved: what :func:`write_plots` writes.
+
+    Args:
+        summary: the content of ``summary.json``.
+        records: the episode records (``episodes.jsonl``).
+        out: the run's output folder (traces are read from ``out/traces``).
+
+    Returns:
+        ``{path: matplotlib Figure}``, paths inside ``out/plots``, in writing order.
+    """
+    matplotlib = _matplotlib()
+    layout = Layout(Path(out))
+    rows = summary["rows"]
+    controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+    styles = controller_styles(controllers)
+    wanted = {(r["controller"], r["scenario"]) for r in rows}
+    records = [r for r in records if (r["controller"], r["scenario"]) in wanted]
+    traces, traced_episodes = _traces(layout, controllers, scenarios)
+    figures = {}
+    with matplotlib.rc_context(_FONT):  # font sizes are fixed when text is made
+        pages = _paged(
+            "rates",
+            scenarios,
+            RATE_ROWS_PER_PAGE,
+            lambda page: _rates_page(rows, controllers, page, styles),
+        )
+        pages |= _paged(
+            "min_distance",
+            scenarios,
+            PANELS_PER_PAGE,
+            lambda page: _min_distance_page(traces, controllers, page, styles),
+        )
+        for name, fig in pages.items():
+            figures[layout.plots / name] = fig
+        for scenario in scenarios:
+            fig = _trajectories(traces, controllers, scenario, traced_episodes)
+            if fig is not None:
+                figures[layout.trajectory_plot(scenario)] = fig
+        pages = _paged(
+            "time_to_formation",
+            scenarios,
+            PANELS_PER_PAGE,
+            lambda page: _time_to_formation_page(records, controllers, page, styles),
+        )
+        for name, fig in pages.items():
+            figures[layout.plots / name] = fig
+    return figures
+
+
+def _stale_pages(plots: Path, keep: set[Path]) -> list[Path]:
+    """Pages of an earlier, differently sized figure that this run does not write."""
+    found = []
+    for stem in ("rates", "min_distance", "time_to_formation"):
+        for path in [plots / f"{stem}.png", *plots.glob(f"{stem}_*.png")]:
+            if path.is_file() and path not in keep:
+                found.append(path)
+    return found
+
+
 def write_plots(
     summary: Mapping[str, Any], records: Sequence[Mapping[str, Any]], out: Path
 ) -> list[Path]:
@@ -368,30 +532,16 @@ def write_plots(
         out: the run's output folder (traces are read from ``out/traces``).
 
     Returns:
-        The paths written.
+        The paths written (pages of an earlier plot that this one does not have are
+        removed, so the folder shows one figure set).
     """
     matplotlib = _matplotlib()
     layout = Layout(Path(out))
-    rows = summary["rows"]
-    controllers = list(dict.fromkeys(r["controller"] for r in rows))
-    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
     (layout.plots / "trajectories").mkdir(parents=True, exist_ok=True)
-    wanted = {(r["controller"], r["scenario"]) for r in rows}
-    records = [r for r in records if (r["controller"], r["scenario"]) in wanted]
-    traces, traced_episodes = _traces(layout, controllers, scenarios)
-    written = []
     with matplotlib.rc_context(_FONT):
-        path = layout.plots / "rates.png"
-        _rates(rows, controllers, scenarios, path)
-        written.append(path)
-        path = layout.plots / "min_distance.png"
-        _min_distance(traces, controllers, scenarios, path)
-        written.append(path)
-        for scenario in scenarios:
-            path = layout.trajectory_plot(scenario)
-            if _trajectories(traces, controllers, scenario, traced_episodes, path):
-                written.append(path)
-        path = layout.plots / "time_to_formation.png"
-        _time_to_formation(records, controllers, scenarios, path)
-        written.append(path)
-    return written
+        figures = build_figures(summary, records, out)
+        for path, fig in figures.items():
+            _save(fig, path)
+    for path in _stale_pages(layout.plots, set(figures)):
+        path.unlink()
+    return list(figures)
