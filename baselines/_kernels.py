@@ -23,7 +23,12 @@ from numpy.typing import NDArray
 
 from baselines.geometry import COINCIDENT_FRACTION
 
-__all__ = ["cbf_velocity", "khatib_velocity", "vector_field_velocity"]
+__all__ = [
+    "cbf_filter_velocity",
+    "cbf_velocity",
+    "khatib_velocity",
+    "vector_field_velocity",
+]
 
 _GRADIENT, _PRINTED = 0, 1
 VARIANTS = {"gradient": _GRADIENT, "printed": _PRINTED}
@@ -326,43 +331,55 @@ def _cbf_rows(rel, desired, obstacles, mask, r, gains, a, b):  # pragma: no cove
             a[m + o, 0], a[m + o, 1], b[m + o] = 1.0, 0.0, _PADDING_B
 
 
+@njit(cache=True)
+def _project_row(ux, uy, a, b, scale, slack):  # pragma: no cover - compiled
+    """``project_qp`` of one row: ``(how, u)``; ``how = 3``: left to DAQP."""
+    total = b.shape[0]
+    todo = False
+    for j in range(total):
+        scale[j] = 1.0 + abs(b[j])
+        slack[j] = a[j, 0] * ux + a[j, 1] * uy - b[j]
+        todo = todo or slack[j] > _FEAS_TOL * scale[j]
+    if not todo:
+        return 0, ux, uy
+    near = _nearest(a, b, min(_KEEP, total))
+    found, vx, vy = _one_active(ux, uy, a, b, scale, slack, near)
+    if found:
+        return 1, vx, vy
+    found, vx, vy = _two_active(ux, uy, a, b, scale, near)
+    if found:
+        return 2, vx, vy
+    return 3, ux, uy
+
+
 @njit(cache=True, error_model="numpy")
 def _cbf(fe, rel, desired, obstacles, mask, gains, out, how, a, b):  # pragma: no cover
     """The barrier QP of every row; rows the closed forms leave get ``how = 3``.
 
     ``gains``: k, gamma, mu, eps_n, safety radius ``d + margin``, obstacle margin.
     ``a`` ``(R, M, 2)`` and ``b`` ``(R, M)`` receive the constraints (for DAQP).
+    ``fe`` of zero width (``(R, 0)``) takes ``out`` as the nominal input instead (the
+    shield's), and then the result is not scaled back to ``mu``.
     """
     k, mu, eps_n = gains[0], gains[2], gains[3]
     total = a.shape[1]
     scale = np.empty(total)
     slack = np.empty(total)
-    for r in range(fe.shape[0]):
-        _normalise(k * fe[r, 0], k * fe[r, 1], mu, eps_n, out, r)
-        ux, uy = out[r, 0], out[r, 1]
+    nominal_given = fe.shape[1] == 0
+    for r in range(out.shape[0]):
+        if not nominal_given:
+            _normalise(k * fe[r, 0], k * fe[r, 1], mu, eps_n, out, r)
         how[r] = 0
         if total == 0:
             continue
         _cbf_rows(rel, desired, obstacles, mask, r, gains, a[r], b[r])
-        todo = False
-        for j in range(total):
-            scale[j] = 1.0 + abs(b[r, j])
-            slack[j] = a[r, j, 0] * ux + a[r, j, 1] * uy - b[r, j]
-            todo = todo or slack[j] > _FEAS_TOL * scale[j]
-        if not todo:
-            continue
-        near = _nearest(a[r], b[r], min(_KEEP, total))
-        found, vx, vy = _one_active(ux, uy, a[r], b[r], scale, slack, near)
-        how[r] = 1
-        if not found:
-            found, vx, vy = _two_active(ux, uy, a[r], b[r], scale, near)
-            how[r] = 2
-        if not found:
-            how[r] = 3
+        how[r], vx, vy = _project_row(out[r, 0], out[r, 1], a[r], b[r], scale, slack)
+        if how[r] == 0 or how[r] == 3:
             continue
         # Inside a circle the escape speed may exceed mu: keep the direction only.
-        speed = np.sqrt(vx * vx + vy * vy)
-        shrink = min(1.0, mu / max(speed, 1e-300))
+        shrink = 1.0
+        if not nominal_given:
+            shrink = min(1.0, mu / max(np.sqrt(vx * vx + vy * vy), 1e-300))
         out[r, 0], out[r, 1] = vx * shrink, vy * shrink
 
 
@@ -400,4 +417,33 @@ def cbf_velocity(fe, rel, desired, params, d, obstacles=None, mask=None) -> NDAr
         u, _ = _daqp(out[r].copy(), a[r], b[r])
         speed = np.sqrt(u @ u)
         out[r] = u * min(1.0, params.mu / max(speed, 1e-300))
+    return out.reshape(lead + (2,))
+
+
+def cbf_filter_velocity(u_nom, rel, desired, d, gamma) -> NDArray:
+    """Compiled :func:`baselines.cbf.cbf_filter` (the shield's QP).
+
+    Args:
+        u_nom: ``(..., 2)`` [m/s] nominal front-point velocity.
+        rel: ``(..., m, 2)`` [m] ``alpha_j - alpha_i``.
+        desired: ``(..., m, 2)`` [m] ``c_ij``.
+        d: [m] safety radius.
+        gamma: [1/s] class-K gain.
+
+    Returns:
+        ``(..., 2)`` [m/s] the filtered velocity.
+    """
+    from baselines.cbf import _daqp
+
+    u_nom = np.asarray(u_nom, np.float64)
+    lead, arrays = _rows(u_nom, rel, desired, None, None)
+    out = arrays[0].copy()
+    rows, total = out.shape[0], arrays[1].shape[1]
+    how = np.empty(rows, np.int64)
+    a, b = np.empty((rows, total, 2)), np.empty((rows, total))
+    no_fe = np.empty((rows, 0))
+    gains = (0.0, float(gamma), 1.0, 1.0, float(d), 1.0)
+    _cbf(no_fe, *arrays[1:], gains, out, how, a, b)
+    for r in np.flatnonzero(how == 3):
+        out[r] = _daqp(arrays[0][r], a[r], b[r])[0]
     return out.reshape(lead + (2,))

@@ -274,8 +274,13 @@ def cbf_filter(
     desired_relative_positions: ArrayLike,
     d: float,
     gamma: float,
+    *,
+    reference: bool = False,
 ) -> NDArray[np.float64]:
     """Minimally modify ``u_nom`` so every pair barrier ``h_ij >= 0`` is kept.
+
+    Compiled (:func:`baselines._kernels.cbf_filter_velocity`, the same velocities
+    to 1e-12) unless ``reference``.
 
     Args:
         u_nom: ``(..., 2)`` [m/s] nominal front-point velocity.
@@ -284,10 +289,17 @@ def cbf_filter(
         desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
         d: [m] safety radius.
         gamma: [1/s] class-K gain.
+        reference: run :func:`project_qp` on :func:`cbf_constraints` (numpy).
 
     Returns:
         ``(..., 2)`` [m/s] the filtered velocity.
     """
+    if not reference:
+        from baselines._kernels import cbf_filter_velocity
+
+        return cbf_filter_velocity(
+            u_nom, relative_positions, desired_relative_positions, d, gamma
+        )
     a, b = cbf_constraints(relative_positions, desired_relative_positions, d, gamma)
     return project_qp(u_nom, a, b)[0]
 

@@ -11,6 +11,7 @@ import formation_env
 from baselines.cbf import CBFParams, cbf_control
 from baselines.khatib import KhatibParams, khatib_control
 from baselines.vector_field import VectorFieldParams, vector_field_control
+from formation_env.policy import BatchController
 
 TOL = 1e-12
 D = 0.2
@@ -128,3 +129,48 @@ def test_controllers_act_through_the_kernel_on_real_observations(scenario, name)
             slow = law(fe, rel, des, params, controller.d, **world, reference=True)
             np.testing.assert_allclose(fast, slow, rtol=0, atol=TOL)
         obs, *_ = env.step(controller.act_batch(obs))
+
+
+class Still(BatchController):
+    """A test-only inner controller that asks for no motion."""
+
+    def act_batch(self, observations: np.ndarray) -> np.ndarray:
+        return np.zeros(observations.shape[:-1] + (2,), np.float32)
+
+
+@pytest.mark.parametrize("gamma", [2.0, 50.0])
+def test_shield_filter_kernel_equals_reference_on_random_inputs(gamma):
+    from baselines.cbf import cbf_filter
+
+    rng = np.random.default_rng(8)
+    for m in (1, 3, 9):
+        inputs = _random_inputs(rng, 300, m, 1)
+        u = rng.uniform(-0.2, 0.2, size=(300, 2))
+        fast = cbf_filter(u, inputs["rel"], inputs["desired"], D, gamma)
+        slow = cbf_filter(u, inputs["rel"], inputs["desired"], D, gamma, reference=True)
+        np.testing.assert_allclose(fast, slow, rtol=0, atol=TOL)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(scenario="crowd10"),
+        dict(scenario="crowd10", observation="k_nearest", k_neighbours=4),
+        dict(scenario="swap"),
+    ],
+)
+def test_shield_filter_kernel_on_real_observations(kwargs):
+    from baselines.cbf import cbf_filter
+    from baselines.shield import ShieldController
+
+    env = formation_env.vector_env(4, **kwargs)
+    shield = ShieldController(env, Still(env))
+    obs, _ = env.reset(seed=4)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        rel, desired = shield._others(obs)
+        u = rng.uniform(-1, 1, size=rel.shape[:-2] + (2,)) * env.task.u_max
+        fast = cbf_filter(u, rel, desired, shield.d, shield.gamma)
+        slow = cbf_filter(u, rel, desired, shield.d, shield.gamma, reference=True)
+        np.testing.assert_allclose(fast, slow, rtol=0, atol=TOL)
+        obs, *_ = env.step(shield.filter(obs, u / env.task.u_max))
