@@ -323,6 +323,16 @@ def test_weights_of_another_shape_are_refused_before_building(tmp_path, builds):
     assert builds["n"] == 0
 
 
+def test_a_zip_member_larger_than_its_bound_is_never_read(tmp_path, monkeypatch, builds):
+    from agents import controller
+
+    path = copy_model(tmp_path, ("pair", "ppo"))
+    monkeypatch.setitem(controller.MAX_MEMBER_BYTES, "policy.pth", 1_000)
+    with pytest.raises(ModelLoadError, match="policy.pth unpacks to \\d+ bytes"):
+        load_model(path)
+    assert builds["n"] == 0
+
+
 # ----------------------------------------------------------------- 14. small ones
 def test_a_full_observation_model_on_a_k_nearest_env_names_the_layout():
     env = formation_env.vector_env(
