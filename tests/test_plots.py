@@ -203,7 +203,9 @@ def test_the_clipping_check_sees_a_clipped_title():
     fig.suptitle("a title far too long for a figure two inches wide, cut both sides")
     assert _text_outside(fig) == ["a title far too long for a figure two in"]
     fig = Figure(figsize=(2, 2))
-    fig.add_axes((0.0, 0.0, 1.0, 1.0)).set_yticks([0.5], ["a tick label"])
+    ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
+    ax.set_xticks([])
+    ax.set_yticks([0.5], ["a tick label"])
     assert _text_outside(fig) == ["tick labels of ''"]
 
 
