@@ -101,6 +101,16 @@ def test_same_seed_same_rollout(bm):
         torch.testing.assert_close(first[key], second[key], rtol=0, atol=0)
 
 
+def test_log_info_reports_the_ended_episodes(bm):
+    task = bm.FormationTask.PAIR.get_task(config={"max_cycles": 10})
+    env = task.get_env_fun(3, True, 0, "cpu")()
+    assert task.log_info(env.rollout(5, break_when_any_done=False)) == {}
+    logged = task.log_info(env.rollout(25, break_when_any_done=False))
+    outcomes = ("success", "collision", "violation", "trapped")
+    assert set(logged) == {f"collection/formation/{o}" for o in outcomes}
+    assert all(0.0 <= value <= 1.0 for value in logged.values())
+
+
 def test_bad_configs_are_refused_with_the_fix(bm):
     with pytest.raises(TypeError, match="max_cycle"):
         bm.FormationTask.PAIR.get_task(config={"max_cycle": 10})
@@ -152,6 +162,7 @@ def _experiment(algorithm: str, save_folder, seed: int = 0):
     config = ExperimentConfig.get_from_yaml()
     for key, value in _TINY.items():
         setattr(config, key, value)
+    save_folder.mkdir(parents=True, exist_ok=True)
     config.save_folder = str(save_folder)
     algorithm_config = {"mappo": MappoConfig, "ippo": IppoConfig}[algorithm]
     task = benchmarl_task.FormationTask.PAIR.get_from_yaml()
@@ -192,9 +203,22 @@ def test_tiny_experiment_writes_marl_eval_json(bm, tmp_path, algorithm):
 
 
 @pytest.mark.slow
+def test_same_seed_same_experiment(bm, tmp_path):
+    runs = []
+    for folder in ("first", "second"):
+        _experiment("ippo", tmp_path / folder, seed=3).run()
+        runs.append(_marl_eval_json(tmp_path / folder)["formation_env"]["pair"])
+    first, second = (run["ippo"]["seed_3"] for run in runs)
+    for step in ("step_1", "step_2"):
+        assert first[step]["return"] == second[step]["return"]
+
+
+@pytest.mark.slow
 def test_hydra_command_runs_a_task(bm, tmp_path):
-    overrides = [f"experiment.{key}={value}" for key, value in _TINY.items()]
-    overrides = [o.replace("None", "null").replace("[]", "[]") for o in overrides]
+    def hydra_value(value):
+        return "null" if value is None else str(value).replace("'", "")
+
+    overrides = [f"experiment.{k}={hydra_value(v)}" for k, v in _TINY.items()]
     command = [
         sys.executable,
         "-m",
