@@ -53,6 +53,13 @@ from formation_env.hooks import CompositeHooks, StepView, overrides, task_hooks
 from formation_env.metrics import SUCCESS_TOLERANCE, VIOLATION_RATIO, user_metrics
 from formation_env.obstacles import START_TRIES, first_overlap
 from formation_env.scenarios import random_start
+from formation_env.schema import (
+    AGENT_INFO_KEYS,
+    STEP_INFO_KEYS,
+    agent_lists,
+    team_arrays,
+    team_numbers,
+)
 from formation_env.task import TaskInfo
 
 __all__ = [
@@ -61,20 +68,8 @@ __all__ = [
     "StepResult",
     "EPISODE_KEYS",
     "STEP_INFO_KEYS",
+    "AGENT_INFO_KEYS",
 ]
-
-STEP_INFO_KEYS = (
-    "formation_error",
-    "min_distance",
-    "min_distance_ratio",
-    "collision",
-    "violation",
-    "formation_reached",
-    "obstacle_collision",
-    "obstacle_clearance_ratio",
-    "time_s",
-)
-"""Team metrics of the instant in every step's infos (besides the per-robot ones)."""
 
 from formation_env.metrics import BUILTIN_NAMES as EPISODE_KEYS  # noqa: E402
 
@@ -92,19 +87,6 @@ _RESET_OPTIONS = ("initial_state", "spawn_radius", "reset_mask")
 _QUIET_OPTIONS = ("options",)
 """Ignored without a warning: PettingZoo's API tests pass ``{"options": 1}`` only to
 check that ``reset`` takes options; any other unknown key (a typo) is warned about."""
-_ENV_COLUMNS = {
-    "formation_error": kernel.M_ERROR,
-    "min_distance": kernel.M_MIN_DISTANCE,
-    "min_distance_ratio": kernel.M_RATIO,
-    "obstacle_clearance_ratio": kernel.M_OBSTACLE_CLEARANCE,
-}
-_ENV_FLAGS = {
-    "collision": kernel.M_COLLISION,
-    "violation": kernel.M_VIOLATION,
-    "formation_reached": kernel.M_REACHED,
-    "obstacle_collision": kernel.M_OBSTACLE_COLLISION,
-}
-
 
 class NonFiniteStateError(FloatingPointError):
     """A step made the state NaN or inf; the message names the source."""
@@ -153,26 +135,14 @@ class StepResult:
 
         ``STEP_INFO_KEYS`` and the user metrics; ``dt`` [s] gives ``time_s``.
         """
-        row = self.env_out[b].tolist()
-        out = {
-            "formation_error": row[kernel.M_ERROR],
-            "min_distance": row[kernel.M_MIN_DISTANCE],
-            "min_distance_ratio": row[kernel.M_RATIO],
-            "collision": row[kernel.M_COLLISION] != 0.0,
-            "violation": row[kernel.M_VIOLATION] != 0.0,
-            "formation_reached": row[kernel.M_REACHED] != 0.0,
-            "obstacle_collision": row[kernel.M_OBSTACLE_COLLISION] != 0.0,
-            "obstacle_clearance_ratio": row[kernel.M_OBSTACLE_CLEARANCE],
-            "time_s": int(self.t[b]) * dt,
-        }
+        out = team_numbers(self.env_out[b].tolist(), int(self.t[b]), dt)
         if self.user:
             out.update({k: float(v[b]) for k, v in self.user.items()})
         return out
 
-    def agents(self, b: int) -> tuple[list, list, list]:
-        """Environment ``b``'s per-robot error [m], nearest distance [m], collision."""
-        rows = self.agent_out[b].T.tolist()
-        return rows[0], rows[1], [hit != 0.0 for hit in rows[2]]
+    def agents(self, b: int) -> dict[str, list]:
+        """Environment ``b``'s per-robot quantities: ``AGENT_INFO_KEYS`` -> lists."""
+        return agent_lists(self.agent_out[b].T.tolist())
 
 
 class FormationCore:
@@ -953,14 +923,7 @@ class FormationCore:
         return self._infos_of(self._env_out, self._agent_out, self.t, user)
 
     def _infos_of(self, env_out, agent_out, t, user) -> dict[str, Any]:
-        infos: dict[str, Any] = {k: env_out[:, c] for k, c in _ENV_COLUMNS.items()}
-        flags = env_out[:, kernel.M_COLLISION :] != 0.0  # one comparison for all three
-        for key, c in _ENV_FLAGS.items():
-            infos[key] = flags[:, c - kernel.M_COLLISION]
-        infos["time_s"] = t * self.task.dt
-        infos["agent_error"] = agent_out[..., 0]
-        infos["agent_min_distance"] = agent_out[..., 1]
-        infos["agent_collision"] = agent_out[..., 2] != 0.0
+        infos = team_arrays(env_out, agent_out, t, self.task.dt)
         if user:
             infos.update(user)
         return infos

@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from formation_env.schema import AGENT_INFO_KEYS, STEP_INFO_KEYS
+
 __all__ = [
     "Metric",
     "register_metric",
@@ -249,17 +251,15 @@ _BUILTIN_BY_NAME = {m.name: m for m in _BUILTIN}
 
 
 RESERVED_NAMES = frozenset(
-    {
-        # instant infos of every step (formation_env.core.STEP_INFO_KEYS)
-        "formation_error", "min_distance", "min_distance_ratio", "collision",
-        "violation", "formation_reached", "obstacle_collision",
-        "obstacle_clearance_ratio", "time_s",
-        # per-robot infos, Gymnasium's and the wrappers' keys
-        "agent_error", "agent_min_distance", "agent_collision", "episode",
-        "final_obs", "final_info", "formation_episode", "formation_episode_done",
+    STEP_INFO_KEYS
+    + AGENT_INFO_KEYS
+    + (
+        # Gymnasium's and the wrappers' keys, the batched core's episode keys
+        "episode", "final_obs", "final_info", "formation_episode",
+        "formation_episode_done",
         # the benchmark's record fields besides the metrics
         "controller", "scenario", "seed", "n_agents", "config_id", "wall_s",
-    }
+    )
 )  # fmt: skip
 """Keys that belong to the env's infos or the benchmark's records: a metric of that
 name would overwrite them, so :func:`register_metric` refuses them (built-in metric

@@ -35,7 +35,7 @@ from gymnasium.vector.utils import batch_space
 
 from formation_env.actions import action_shape, joint_action_space
 from formation_env.config import real_array
-from formation_env.core import STEP_INFO_KEYS
+from formation_env.schema import STEP_INFO_KEYS
 from formation_env.envs.infos import batched_episode
 from formation_env.envs.vector import FormationVectorEnv
 

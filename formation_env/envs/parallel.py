@@ -207,14 +207,9 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
     def _agent_infos(self, result: Any) -> dict[str, dict]:
         # Flat and numeric, the same keys from reset on (formation_env.envs.infos).
         team = self._team_info(result)
-        errors, nearest, collided = result.agents(0)
+        own = result.agents(0)
         return {
-            agent: dict(
-                team,
-                agent_error=errors[i],
-                agent_min_distance=nearest[i],
-                agent_collision=collided[i],
-            )
+            agent: dict(team, **{key: values[i] for key, values in own.items()})
             for i, agent in enumerate(self.possible_agents)
         }
 

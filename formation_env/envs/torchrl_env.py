@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from formation_env.actions import N_DISCRETE
-from formation_env.core import STEP_INFO_KEYS
+from formation_env.schema import AGENT_INFO_KEYS, STEP_INFO_KEYS
 from formation_env.envs.infos import batched_episode, episode_info_keys
 from formation_env.envs.vector import FormationVectorEnv
 
@@ -34,8 +34,7 @@ __all__ = ["torchrl_env"]
 
 GROUP = "robot"
 """The one agent group (TorchRL's default name for agents ``robot_<i>``)."""
-_AGENT_KEYS = ("agent_error", "agent_min_distance", "agent_collision")
-INFO_KEYS = STEP_INFO_KEYS + _AGENT_KEYS + episode_info_keys()
+INFO_KEYS = STEP_INFO_KEYS + AGENT_INFO_KEYS + episode_info_keys()
 """The keys under ``("robot", "info")``: those of a robot's ``parallel_env`` info."""
 
 
