@@ -7,15 +7,15 @@ Both run one thread (``torch.set_num_threads(1)``, onnxruntime's intra-op thread
 the same observations of ``vector_env(num_envs, scenario=...)`` (collected by stepping
 the torch controller), timed two ways: the whole controller step (``act_batch``:
 k-nearest conversion, residual base, network, composition) and the network alone
-(``act_input`` on a precomputed policy input). Prints milliseconds per step (median of
-``--repeats`` rounds) and the ratio torch / onnxruntime, plus the largest action gap.
+(``act_input`` on a precomputed policy input). Prints CPU milliseconds per step (the
+fastest of ``--repeats`` interleaved rounds) and the ratio torch / onnxruntime, plus the
+largest action gap.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -33,15 +33,24 @@ def _observations(controller, env, count: int) -> list[np.ndarray]:
     return out
 
 
-def _per_step_ms(step, batches, repeats: int) -> float:
-    step(batches[0])  # warm-up: first-call allocations, lazy initialisation
-    rounds = []
+def _per_step_ms(steps: dict, repeats: int) -> dict:
+    """Fastest round of each timed step, rounds interleaved [CPU ms per step].
+
+    CPU time of the process (both runtimes compute in the calling thread), not wall
+    time: on a shared machine the wall clock also counts the time spent waiting for a
+    core. Interleaving and the minimum keep a burst of load from favouring one runtime.
+    """
+    for step, batches in steps.values():
+        step(batches[0])  # warm-up: first-call allocations, lazy initialisation
+    best = dict.fromkeys(steps, float("inf"))
     for _ in range(repeats):
-        start = time.perf_counter()
-        for batch in batches:
-            step(batch)
-        rounds.append((time.perf_counter() - start) / len(batches))
-    return 1e3 * statistics.median(rounds)
+        for label, (step, batches) in steps.items():
+            start = time.process_time()
+            for batch in batches:
+                step(batch)
+            elapsed = (time.process_time() - start) / len(batches)
+            best[label] = min(best[label], 1e3 * elapsed)
+    return best
 
 
 def main() -> None:
@@ -51,7 +60,7 @@ def main() -> None:
     parser.add_argument("--scenario", default="crowd30")
     parser.add_argument("--num-envs", type=int, default=16)
     parser.add_argument("--steps", type=int, default=20, help="observation batches")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--onnx", help="an exported file (default: export now)")
     args = parser.parse_args()
 
@@ -80,24 +89,26 @@ def main() -> None:
             )
             for o in batches
         )
-        rows = []
-        for label, controller in (
-            ("torch", torch_controller),
-            ("onnxruntime", onnx_controller),
-        ):
-            whole = _per_step_ms(controller.act_batch, batches, args.repeats)
-            network = _per_step_ms(
-                lambda x, c=controller: c.act_input(*x), inputs, args.repeats
-            )
-            rows.append((label, whole, network))
+        controllers = {"torch": torch_controller, "onnxruntime": onnx_controller}
+        steps = {}
+        for label, c in controllers.items():
+            steps[(label, "act_batch")] = (c.act_batch, batches)
+            steps[(label, "network")] = (lambda x, c=c: c.act_input(*x), inputs)
+        best = _per_step_ms(steps, args.repeats)
+    rows = [
+        (label, best[(label, "act_batch")], best[(label, "network")])
+        for label in controllers
+    ]
     n = batches[0].shape[1]
     print(
         f"{args.model} on vector_env({args.num_envs}, scenario={args.scenario!r}): "
         f"{args.num_envs * n} robot rows per step, one thread each"
     )
-    print(f"{'runtime':<12} {'act_batch [ms/step]':>20} {'network [ms/step]':>18}")
+    print(
+        f"{'runtime':<12} {'act_batch [CPU ms/step]':>24} {'network [CPU ms/step]':>22}"
+    )
     for label, whole, network in rows:
-        print(f"{label:<12} {whole:>20.3f} {network:>18.3f}")
+        print(f"{label:<12} {whole:>24.3f} {network:>22.3f}")
     (_, t_whole, t_net), (_, o_whole, o_net) = rows
     print(
         f"ratio torch / onnxruntime: act_batch {t_whole / o_whole:.2f}x, network "
