@@ -120,14 +120,22 @@ def test_a_results_folder_of_an_older_formation_bench_is_adopted_on_resume(
     first = run(config(), out)
     (out / MARKER).unlink()  # as written before folders were marked
     (out / LOCK).unlink()
+    before = snapshot(out)
     assert main(cli(out)) == 2
     assert "older formation-bench" in capsys.readouterr().err
-    before = snapshot(out)
-    assert main(cli(out, "--overwrite")) == 2
-    assert snapshot(out) == before  # --overwrite never adopts
+    assert snapshot(out) == before and not (out / MARKER).exists()
     again = run(config(), out, resume=True)
     assert again.episodes_run == 0 and (out / MARKER).is_file()
     assert without_timing(again.summary) == without_timing(first.summary)
+    # --overwrite adopts one too; a run.json of someone else is no such folder.
+    (out / MARKER).unlink()
+    (out / "notes.txt").write_text("mine")
+    assert main(cli(out, "--overwrite")) == 0
+    assert (out / MARKER).is_file() and (out / "notes.txt").read_text() == "mine"
+    (out / MARKER).unlink()
+    (out / "run.json").write_text('{"name": "my project"}')
+    assert main(cli(out, "--resume")) == 2
+    assert "no .formation-bench marker" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("text", [b"", b"{", b'{"formation_bench": "results", "layout": 99}', b"[]"])  # fmt: skip

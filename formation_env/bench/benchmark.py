@@ -598,8 +598,8 @@ def _judge(layout: Layout, resume: bool, overwrite: bool) -> str:
 
     Returns:
         :meth:`Layout.kind`: ``"missing"``, ``"empty"``, ``"marked"`` or (with
-        ``resume``) ``"legacy"``, a results folder of a formation-bench from before
-        folders were marked, which this run adopts.
+        ``resume`` or ``overwrite``) ``"legacy"``, a results folder of a
+        formation-bench from before folders were marked, which this run adopts.
 
     Raises:
         ValueError: any other folder, naming it and the fix.
@@ -615,23 +615,17 @@ def _judge(layout: Layout, resume: bool, overwrite: bool) -> str:
             f"--out {root}: its marker {layout.marker} {layout.marker_problem()}; "
             f"nothing in the folder was changed; choose an empty or new --out"
         )
-    if kind in ("missing", "empty") or (kind == "marked" and (resume or overwrite)):
+    if kind in ("missing", "empty"):
         return kind
-    if kind == "marked":
+    if kind in ("marked", "legacy") and (resume or overwrite):
+        return kind
+    if kind in ("marked", "legacy"):
+        older = " by an older formation-bench, unmarked" if kind == "legacy" else ""
         raise ValueError(
             f"--out {root} is not empty ({_listing(layout)}): it holds a "
-            f"formation-bench run; pass --resume to continue it, --overwrite to "
-            f"replace its results (only the benchmark's own files; yours stay), or "
-            f"pick another --out"
-        )
-    if kind == "legacy" and resume:
-        return kind
-    if kind == "legacy":
-        raise ValueError(
-            f"--out {root} is not empty ({_listing(layout)}): it holds a run of an "
-            f"older formation-bench (no {layout.marker.name} marker), which "
-            f"--overwrite does not touch; pass --resume to continue it (that marks "
-            f"it as a results folder), or choose an empty or new --out"
+            f"formation-bench run{older}; pass --resume to continue it, --overwrite "
+            f"to replace its results (only the benchmark's own files; yours stay), "
+            f"or pick another --out"
         )
     flag = "--resume continues" if resume else "--overwrite replaces"
     flag = flag if (resume or overwrite) else "--resume and --overwrite act on"
@@ -688,10 +682,12 @@ def _prepare(
         records = read_episodes(layout.episodes, repair=True, warn=options.warn)
         if kind == "legacy":
             atomic_write_text(layout.marker, layout.marker_text())
-    elif options.overwrite and kind == "marked":
+    elif options.overwrite and kind in ("marked", "legacy"):
         # Replaces the files of an earlier run (only those), so that no figure or
         # trace of a controller or scenario left out this time survives.
         _clear(layout.temporaries() + layout.result_files())
+        if kind == "legacy":
+            atomic_write_text(layout.marker, layout.marker_text())
     atomic_write_json(layout.config, _merged_config(config, recorded, rows))
     return records
 
@@ -799,8 +795,9 @@ def run_benchmark(
         progress: show a progress bar (needs tqdm; hidden when stderr is no terminal).
         on_episode: called with each record once it is written.
         command: the command line, logged in ``run.json``.
-        overwrite: replace the results of an earlier run in a marked ``out``: the
-            files of :mod:`~formation_env.bench.layout` are removed, nothing else.
+        overwrite: replace the results of an earlier run in a marked ``out`` (or
+            an adopted older one, as for ``resume``): the files of
+            :mod:`~formation_env.bench.layout` are removed, nothing else.
         warn: called with a message when ``resume`` repairs ``episodes.jsonl``
             (default: :func:`warnings.warn`).
 

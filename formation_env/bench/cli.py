@@ -155,13 +155,15 @@ def _how_arguments(how: argparse._ArgumentGroup) -> None:
         f"each record is checked against the recorded settings and the SHA-256 of "
         f"every model file. Only in a folder formation-bench created (it holds a "
         f"{MARKER} marker), or a results folder of an older formation-bench "
-        f"(run.json and episodes.jsonl, no marker), which is then marked",
+        f"(a run.json of its own and episodes.jsonl, no marker), which is then "
+        f"marked",
     )
     how.add_argument(
         "--overwrite",
         action="store_true",
         help=f"replace the results of an earlier run in --out, only in a folder that "
-        f"holds the {MARKER} marker. Removed: {', '.join(RESULT_FILES)}, "
+        f"holds the {MARKER} marker (or a results folder of an older "
+        f"formation-bench, as for --resume). Removed: {', '.join(RESULT_FILES)}, "
         f"traces/*__*__NNNN.npz, the figures in plots/ and their temporary "
         f"files; every other file stays. A non-empty --out without the marker is "
         f"refused with or without --resume/--overwrite, and nothing in it changes",
