@@ -267,12 +267,29 @@ class CompiledPolicy:
 
     @staticmethod
     def _branch(slots: np.ndarray, layers: list, out: np.ndarray, column: int) -> None:
-        """One DeepSets branch: ``phi`` on every slot, pooled into ``out``."""
+        """One DeepSets branch: ``phi`` on the valid slots, pooled into ``out``.
+
+        Padding slots count for nothing in either pooling (their features are
+        multiplied by 0), so ``phi`` runs on the valid ones only: an obstacle branch
+        costs nothing on a task without obstacles.
+        """
         rows, k, features = slots.shape
-        h = slots.reshape(rows * k, features)
-        for weight_t, bias in layers:
-            h = _dense(h, weight_t, bias, True)
-        _pool(h.reshape(rows, k, -1), slots[..., -1], out, column)
+        flat = slots.reshape(rows * k, features)
+        valid = flat[:, -1] > 0.0
+        width = layers[-1][0].shape[1]
+        if valid.all():
+            h = flat
+            for weight_t, bias in layers:
+                h = _dense(h, weight_t, bias, True)
+        else:
+            h = np.zeros((rows * k, width), dtype=_F)
+            chosen = np.flatnonzero(valid)
+            if chosen.size:
+                part = flat[chosen]
+                for weight_t, bias in layers:
+                    part = _dense(part, weight_t, bias, True)
+                h[chosen] = part
+        _pool(h.reshape(rows, k, width), slots[..., -1], out, column)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Policy inputs ``(rows, dim)`` -> deterministic actions ``(rows, 2)`` float32."""
