@@ -403,7 +403,10 @@ def test_wilson_interval_known_values():
 
 def test_every_rate_has_its_interval_in_rows_and_table(tmp_path):
     result = run(config(), tmp_path)
-    rates = [k for k in row_keys() if k.endswith("_rate")]
+    from formation_env.metrics import episode_metrics
+
+    # The rates are the metrics aggregated as rates (a "safe_rate" is a mean).
+    rates = [m.row_key for m in episode_metrics() if m.aggregate == "rate"]
     assert {"success_rate", "collision_rate", "violation_rate", "trapped_rate"} <= set(
         rates
     )
