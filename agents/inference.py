@@ -261,8 +261,11 @@ class CompiledPolicy:
             out[:, column : column + self._extra] = obs[:, self._obs_size :]
             column += self._extra
         if self._obstacles:
-            discs = self._obstacle_slots(obs, d)
-            self._branch(discs, self._phi_obstacles, out, column)
+            if self._field(obs, "obstacle_mask").any():
+                discs = self._obstacle_slots(obs, d)
+                self._branch(discs, self._phi_obstacles, out, column)
+            else:  # padding only: both poolings are zero (agents.features._pool)
+                out[:, column:] = 0.0
         return out
 
     @staticmethod
@@ -335,28 +338,32 @@ def compile_policy(policy: Any) -> CompiledPolicy | None:
 _CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _stamp(policy: Any) -> tuple[int, ...]:
+def _stamp(tensors: tuple) -> tuple[int, ...]:
     """Versions of the policy's tensors.
 
     Any in-place update (an optimiser step, ``load_state_dict``) changes one, so a
     compiled copy of older weights is never used.
     """
-    return tuple(p._version for p in policy.parameters())
+    return tuple(p._version for p in tensors)
 
 
 def compiled(policy: Any) -> CompiledPolicy | None:
     """The :class:`CompiledPolicy` of ``policy``'s current weights, or ``None``.
 
-    Built on first use and again whenever the weights change (a policy that is
-    still training acts with its latest weights); ``None`` as in
-    :func:`compile_policy`.
+    Built on first use and again whenever the weights change in place (an
+    optimiser step, ``load_state_dict``: a policy that is still training acts with
+    its latest weights); ``None`` as in :func:`compile_policy`. A parameter replaced
+    by another tensor object is not seen: build a new controller then.
 
     Args:
         policy: an SB3 ``ActorCriticPolicy`` (``model.policy``).
     """
-    stamp = _stamp(policy)
     entry = _CACHE.get(policy)
-    if entry is None or entry[0] != stamp:
-        entry = (stamp, compile_policy(policy))
+    # The tensors are listed once per policy: walking the modules costs more than a
+    # small batch's inference.
+    tensors = entry[0] if entry is not None else tuple(policy.parameters())
+    stamp = _stamp(tensors)
+    if entry is None or entry[1] != stamp:
+        entry = (tensors, stamp, compile_policy(policy))
         _CACHE[policy] = entry
-    return entry[1]
+    return entry[2]
