@@ -9,7 +9,7 @@ env and reports its specs. Here:
   ``FormationTask.TRIANGLE.get_from_yaml()`` loads the task's YAML shipped in
   ``formation_env/conf/task/formation_env/triangle.yaml``;
 * :data:`FormationTaskClass` - its ``TaskClass``: :func:`formation_env.torchrl_env`
-  (batched, so BenchMARL does not wrap it in a ``SerialEnv``), continuous actions,
+  (batched, so BenchMARL does not wrap it in a ``SerialEnv``), continuous or discrete actions,
   group ``"robot"``, the ``("robot", "info")`` entries as BenchMARL's info spec;
 * :func:`register_tasks` - adds the tasks to BenchMARL's registry
   (``formation_env/<scenario>``), which its Hydra loader reads;
@@ -134,22 +134,26 @@ class _TaskMethods:
 
         Args:
             num_envs: teams stepped together (the env's batch size).
-            continuous_actions: must be ``True`` (actions are front-point velocities in
-                ``[-1, 1]``, scaled by ``u_max`` [m/s]).
+            continuous_actions: front-point velocities in ``[-1, 1]`` (scaled by
+                ``u_max`` [m/s]) when true; else the env's discrete set, an index
+                0..8 per robot (``formation_env.actions.DISCRETE_ACTIONS``), for
+                QMIX, VDN, IQL and the other discrete-action algorithms.
             seed: seed of the first reset (team ``b`` gets ``seed + b``), or ``None``.
             device: torch device of the env's tensors.
 
         Raises:
-            ValueError: discrete actions were asked for, or the config is bad.
+            ValueError: the config is bad (``continuous_actions`` is BenchMARL's to
+                choose, not the task config's).
         """
-        if not continuous_actions:
-            raise ValueError(
-                f"task {ENV_NAME}/{self.name.lower()} has continuous actions only; "
-                f"pick a continuous-action algorithm (mappo, ippo, masac, maddpg, ...) "
-                f"or set experiment.prefer_continuous_actions=True"
-            )
         scenario, config = self.name.lower(), dict(self.config)
         _check_config(scenario, config)
+        if "continuous_actions" in config:
+            raise ValueError(
+                f"task {ENV_NAME}/{scenario}: remove the key 'continuous_actions' from "
+                f"the task config; BenchMARL picks the action kind from the algorithm "
+                f"(experiment.prefer_continuous_actions)"
+            )
+        config["continuous_actions"] = bool(continuous_actions)
 
         def make_env() -> Any:
             from formation_env.envs.torchrl_env import torchrl_env
@@ -166,8 +170,8 @@ class _TaskMethods:
         return True
 
     def supports_discrete_actions(self) -> bool:
-        """``False``: there is no discrete action set."""
-        return False
+        """``True``: the env's discrete set of nine front-point velocities."""
+        return True
 
     def has_render(self, env: Any) -> bool:
         """``False``: no frames for BenchMARL's evaluation videos.

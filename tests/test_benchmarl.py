@@ -83,7 +83,10 @@ def test_specs_match_the_env_and_pass_torchrl_checks(bm):
     assert ("robot", "observation") not in info.keys(True, True)
     assert task.action_spec(env)["robot", "action"].shape == (3, 2)
     assert task.state_spec(env) is None and task.action_mask_spec(env) is None
-    assert task.supports_continuous_actions() and not task.supports_discrete_actions()
+    assert task.supports_continuous_actions() and task.supports_discrete_actions()
+    discrete = task.get_env_fun(3, False, 7, "cpu")()
+    check_env_specs(discrete, seed=7)
+    assert task.action_spec(discrete)["robot", "action"].shape == (3,)
 
 
 def test_same_seed_same_rollout(bm):
@@ -116,9 +119,10 @@ def test_bad_configs_are_refused_with_the_fix(bm):
         bm.FormationTask.PAIR.get_task(config={"max_cycle": 10})
     with pytest.raises(ValueError, match="remove the key"):
         bm.FormationTask.PAIR.get_task(config={"scenario": "triangle"})
-    task = bm.FormationTask.PAIR.get_task(config={"max_cycles": 10})
-    with pytest.raises(ValueError, match="continuous actions only"):
+    task = bm.FormationTask.PAIR.get_task(config={"max_cycles": 10, "continuous_actions": False})
+    with pytest.raises(ValueError, match="continuous_actions"):
         task.get_env_fun(2, False, 0, "cpu")
+    task = bm.FormationTask.PAIR.get_task(config={"max_cycles": 10})
     task.config["d"] = -1.0  # changed after construction: refused before any env
     with pytest.raises(ValueError, match="d"):
         task.get_env_fun(2, True, 0, "cpu")
@@ -143,6 +147,13 @@ _TINY = {
     "on_policy_n_envs_per_worker": 4,
     "on_policy_n_minibatch_iters": 2,
     "on_policy_minibatch_size": 100,
+    # QMIX and IQL (the discrete-action algorithms) are off-policy
+    "off_policy_collected_frames_per_batch": 400,
+    "off_policy_n_envs_per_worker": 4,
+    "off_policy_n_optimizer_steps": 2,
+    "off_policy_train_batch_size": 64,
+    "off_policy_memory_size": 2000,
+    "off_policy_init_random_frames": 0,
     "evaluation": True,
     "evaluation_interval": 400,
     "evaluation_episodes": 2,
@@ -155,7 +166,7 @@ _TINY = {
 
 
 def _experiment(algorithm: str, save_folder, seed: int = 0):
-    from benchmarl.algorithms import IppoConfig, MappoConfig
+    from benchmarl.algorithms import IppoConfig, IqlConfig, MappoConfig, QmixConfig
     from benchmarl.experiment import Experiment, ExperimentConfig
     from benchmarl.models.mlp import MlpConfig
 
@@ -164,7 +175,8 @@ def _experiment(algorithm: str, save_folder, seed: int = 0):
         setattr(config, key, value)
     save_folder.mkdir(parents=True, exist_ok=True)
     config.save_folder = str(save_folder)
-    algorithm_config = {"mappo": MappoConfig, "ippo": IppoConfig}[algorithm]
+    algorithm_config = {"mappo": MappoConfig, "ippo": IppoConfig, "qmix": QmixConfig,
+                        "iql": IqlConfig}[algorithm]  # fmt: skip
     task = benchmarl_task.FormationTask.PAIR.get_from_yaml()
     task.config["max_cycles"] = 25
     model = MlpConfig.get_from_yaml()
@@ -186,7 +198,7 @@ def _marl_eval_json(folder):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algorithm", ["mappo", "ippo"])
+@pytest.mark.parametrize("algorithm", ["mappo", "ippo", "qmix", "iql"])
 def test_tiny_experiment_writes_marl_eval_json(bm, tmp_path, algorithm):
     experiment = _experiment(algorithm, tmp_path)
     experiment.run()
