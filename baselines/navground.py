@@ -21,8 +21,9 @@ standard collision-avoidance behaviours in C++. Here each robot runs one navgrou
   are passed (a cost bound; the behaviours ignore far ones anyway).
 - **obstacles**: the observed discs (``obstacles``, ``obstacle_mask``) as navground
   ``Disc`` static obstacles, when the env has them.
-- **command**: navground's velocity of the front point [m/s], world frame, mapped to
-  the action by :func:`formation_env.kinematics.front_point_velocity_to_action`
+- **command**: navground's velocity of the front point [m/s], world frame (zero where
+  navground returns a non-finite one, which HRVO does when inflated discs overlap),
+  mapped to the action by :func:`formation_env.kinematics.front_point_velocity_to_action`
   (``/ u_max`` for front-point actions, ``A^-1(th)`` then ``/ v_max``, ``/ omega_max``
   for ``action_type="unicycle"``) and clipped to ``[-1, 1]``.
 
@@ -313,6 +314,9 @@ class NavgroundController(BatchController):
             for i, (agent, state) in enumerate(team):
                 seen = {k: v[b][i] for k, v in world.items()}
                 u[b, i] = self._command(agent, state, seen)
+        # navground's HRVO can return NaN when inflated discs overlap (seen with a
+        # safety_margin); such a robot stops for the step rather than failing.
+        u[~np.isfinite(u).all(axis=-1)] = 0.0
         self._last_rel, self._last_u = rel, u
         action = front_point_velocity_to_action(u, heading, self.task)
         return np.clip(action, -1.0, 1.0)

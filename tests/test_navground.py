@@ -114,6 +114,16 @@ def test_orca_through_the_corridor():
     assert episode.metrics["success"]
 
 
+def test_non_finite_navground_commands_stop_the_robot():
+    # HRVO with inflated discs returns NaN on this start (triangle, seed 4); the robot
+    # stops for that step instead of sending NaN to the env, which would refuse it.
+    env = formation_env.vector_env(1, autoreset=False, scenario="triangle")
+    controller = load_controller("hrvo", env, safety_margin=0.02)
+    (episode,) = rollout(controller, env, seed=4)
+    assert episode.metrics["length"] == env.task.max_cycles
+    assert not episode.metrics["collision"]
+
+
 def test_unicycle_actions_map_v_and_omega():
     env = formation_env.vector_env(
         1, autoreset=False, scenario="pair", action_type="unicycle"
