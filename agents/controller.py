@@ -21,7 +21,11 @@ What loading checks, each failure a :class:`ModelLoadError` naming the file and 
   file);
 - the task: the metadata's ``task`` record (scenario, team size, observation layout,
   dynamics, action type, ``dt``, ``u_max``, ``d``, front-point offset) against the env
-  being controlled; ``check_task=False`` overrides it, with a warning;
+  being controlled; a k-nearest (general) model instead covers any task of its family,
+  whatever its scenario and team size (:func:`family_problems`: the same dynamics,
+  action type, ``u_max`` and ``ell``, continuous actions, ``d`` within its tasks'
+  range, ``dt`` up to the coarsest it was trained at, an obstacle observation it
+  reads); ``check_task=False`` overrides either check, with a warning;
 - the weights: they must fit the network the metadata describes (every tensor's shape
   is compared before the network is built, and widths are bounded), and be finite.
 
@@ -74,7 +78,9 @@ __all__ = [
     "ModelLoadError",
     "NoPretrainedModel",
     "SafePolicyModel",
+    "family_problems",
     "load_model",
+    "max_dt",
     "metadata_path",
     "task_record",
     "FAMILY_KEYS",
@@ -115,6 +121,123 @@ def _task_differences(saved: dict[str, Any], current: dict[str, Any]) -> list[st
             else:
                 out.append(f"{key} {theirs!r}{unit} (model) vs {mine!r}{unit} (env)")
     return out
+
+
+_EXACT_KEYS = ("dynamics", "action_type", "u_max", "ell")
+"""Family keys a k-nearest model's task must match exactly (``d`` is a range and
+``dt`` a bound, see :func:`family_problems`)."""
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return math.isclose(float(a), float(b), rel_tol=1e-9, abs_tol=1e-12)
+    return a == b
+
+
+def _families(metadata: dict[str, Any]) -> list[dict[str, Any]]:
+    """The task families a k-nearest model was made for (one per covered scenario)."""
+    tasks = metadata.get("tasks") or {}
+    return list(tasks.values()) or [metadata.get("task") or {}]
+
+
+def training_dt(metadata: dict[str, Any]) -> float | None:
+    """The sample period [s] a model was trained at (its ``train_config``), if recorded.
+
+    Only a finite positive number counts; anything else is ``None`` (the record is
+    for people, so a bad value never widens what the model accepts).
+    """
+    config = metadata.get("train_config")
+    kwargs = config.get("env_kwargs") if isinstance(config, dict) else None
+    dt = kwargs.get("dt") if isinstance(kwargs, dict) else None
+    if type(dt) in (int, float) and math.isfinite(dt) and dt > 0:
+        return float(dt)
+    return None
+
+
+def max_dt(metadata: dict[str, Any]) -> float | None:
+    """The coarsest sample period [s] a k-nearest model accepts (``None``: any).
+
+    The largest ``dt`` it was trained or validated at: its families' ``dt`` (the
+    scenarios' 0.01 s it is evaluated at) and the training env's (0.05 s for the
+    shipped models). A finer ``dt`` only samples the same feedback law more often
+    (closer to the continuous-time closed loop the policy approximates); a coarser
+    one moves every robot further per step than the policy ever saw, up to
+    ``u_max * dt`` blind to the others.
+    """
+    known = [float(f["dt"]) for f in _families(metadata) if "dt" in f]
+    trained = training_dt(metadata)
+    known += [trained] if trained is not None else []
+    return max(known) if known else None
+
+
+def _obstacle_problem(metadata: dict[str, Any], task: Any) -> str | None:
+    """Why a task's obstacle observation does not fit the model (``None``: it fits)."""
+    if not task.obstacles:
+        return None  # the model's obstacle slots are padded (no disc)
+    slots = knn_obstacle_slots(metadata)
+    have = dict(task.layout.fields).get("obstacle_mask", (0,))[0]
+    if slots == 0:
+        return (
+            f"the env has {len(task.obstacles)} obstacles, which the model does not "
+            f"observe (it has no obstacle slots); use a model trained with "
+            f"--obstacle-slots"
+        )
+    if have != slots:
+        return f"the env observes {have} obstacle slots, the model reads {slots}"
+    return None
+
+
+def _action_problem(task: Any) -> str | None:
+    """Why a policy of continuous actions cannot drive a task (``None``: it can)."""
+    if task.continuous_actions:
+        return None
+    return (
+        "the env's actions are discrete (continuous_actions=False) and the policy's "
+        "are continuous front-point velocities; build the env with "
+        "continuous_actions=True"
+    )
+
+
+def family_problems(metadata: dict[str, Any], task: Any) -> list[str]:
+    """Why a k-nearest model cannot act on a task; empty when its family covers it.
+
+    A k-nearest policy reads the nearest robots and obstacles, so neither the
+    scenario nor the team size matters. It covers a task with continuous actions and
+    the ``dynamics``, ``action_type``, ``u_max`` and ``ell`` of its families, a ``d``
+    within the range of its families' ``d`` (its metres are the policy's), ``dt`` up
+    to :func:`max_dt`, and an obstacle observation it reads.
+
+    Args:
+        metadata: the model's metadata (``observation`` of kind ``k_nearest``).
+        task: the env's ``TaskInfo``.
+
+    Returns:
+        One reason per mismatch, each naming the env's and the model's values.
+    """
+    families = _families(metadata)
+    record = task_record(task)
+    problems = []
+    problems += [p for p in [_action_problem(task)] if p]
+    for key in _EXACT_KEYS:
+        values = [f[key] for f in families if key in f]
+        if values and not any(_same(record[key], v) for v in values):
+            unit = _UNITS.get(key, "")
+            problems.append(
+                f"{key} {values[0]!r}{unit} (model) vs {record[key]!r}{unit} (env)"
+            )
+    d = [float(f["d"]) for f in families if "d" in f]
+    low, high = (min(d), max(d)) if d else (None, None)
+    if d and not low * (1 - 1e-9) <= task.d <= high * (1 + 1e-9):
+        span = f"{low:g} m" if _same(low, high) else f"{low:g} to {high:g} m"
+        problems.append(f"d {span} (model) vs {task.d:g} m (env)")
+    limit = max_dt(metadata)
+    if limit is not None and task.dt > limit * (1 + 1e-9):
+        problems.append(
+            f"dt {task.dt:g} s (env) is coarser than the {limit:g} s the model was "
+            f"trained at; build the env with dt <= {limit:g}"
+        )
+    problems += [p for p in [_obstacle_problem(metadata, task)] if p]
+    return problems
 
 
 class SafePolicyModel:
@@ -473,7 +596,7 @@ class LearnedController(BatchController):
         )
 
     def _check_family(self, source: str, strict: bool) -> None:
-        """A k-nearest model: a covered scenario, the same family, a usable layout."""
+        """A k-nearest model: a usable layout and a task its family covers."""
         task, k = self.task, self.k_neighbours
         if not task.observe_others:
             fields = dict(task.layout.fields)
@@ -488,21 +611,14 @@ class LearnedController(BatchController):
                     f"model {source} is residual over {self.metadata.get('base')!r}, "
                     f"which needs the full observation; drop observation='k_nearest'"
                 )
-        problems = []
-        covered = self.metadata.get("scenarios") or []
-        if task.scenario not in covered:
-            problems.append(
-                f"scenario {task.scenario!r} is not one it covers {covered}"
-            )
-        saved = (self.metadata.get("tasks") or {}).get(task.scenario) or (
-            self.metadata.get("task") or {}
-        )
-        record = {key: task_record(task)[key] for key in FAMILY_KEYS}
-        problems += _task_differences(saved, record)
+        discrete = _action_problem(task)
+        if discrete:  # not even check_task=False can make it act
+            raise ModelLoadError(f"model {source} cannot act on this env: {discrete}")
+        problems = family_problems(self.metadata, task)
         if not problems:
             return
         message = (
-            f"model {source} was made for other tasks: {'; '.join(problems)}; use a "
+            f"model {source} does not cover this task: {'; '.join(problems)}; use a "
             f"model trained for this task, or pass check_task=False to run it anyway"
         )
         if strict:

@@ -10,7 +10,8 @@ only the order in which episodes arrive (and the timing fields) differ.
   stream messages through a queue, so each episode is written the moment it
   finishes. Metrics registered in this process
   (:func:`formation_env.metrics.register_metric`) are registered in every worker
-  too, so the worker count never changes the records. Workers end
+  too, so the worker count never changes the records; so are scenarios registered in
+  this process (:func:`formation_env.scenarios.register_scenario`). Workers end
   with their parent, even a parent killed with SIGKILL: on Linux the kernel sends
   them SIGKILL (``PR_SET_PDEATHSIG``); elsewhere they notice at their next message
   or within a second when idle.
@@ -102,6 +103,39 @@ def _user_metrics() -> bytes | None:
         ) from error
 
 
+def _user_scenarios() -> bytes | None:
+    """The scenarios registered in this process beyond the shipped ones, pickled."""
+    from formation_env.scenarios import CANONICAL, SCENARIOS
+
+    scenarios = [s for name, s in SCENARIOS.items() if name not in CANONICAL]
+    if not scenarios:
+        return None
+    import cloudpickle
+
+    try:
+        return cloudpickle.dumps(scenarios)
+    except Exception as error:  # noqa: BLE001 - any pickling failure is reported
+        raise ValueError(
+            f"the registered scenarios {[s.name for s in scenarios]} cannot be sent "
+            f"to the worker processes ({type(error).__name__}: {error}); define "
+            f"their start functions and hooks in an importable module"
+        ) from error
+
+
+def _register_scenarios(scenarios: bytes | None) -> None:
+    """Register in this worker the scenarios of the parent that it lacks."""
+    if scenarios is None:
+        return
+    import pickle
+
+    from formation_env.scenarios import SCENARIOS, register_scenario
+
+    for scenario in pickle.loads(scenarios):
+        # A script's own registration may have run again on import (spawn).
+        if scenario.name not in SCENARIOS:
+            register_scenario(scenario)
+
+
 def _register(metrics: bytes | None) -> None:
     """Register in this worker the metrics of the parent that it lacks."""
     if metrics is None:
@@ -130,10 +164,15 @@ def _died(exitcode: int | None) -> str:
 
 
 def _worker_main(
-    tasks: Any, messages: Any, parent_pid: int, metrics: bytes | None = None
+    tasks: Any,
+    messages: Any,
+    parent_pid: int,
+    metrics: bytes | None = None,
+    scenarios: bytes | None = None,
 ) -> None:
     _die_with_parent(parent_pid)
     _register(metrics)
+    _register_scenarios(scenarios)
     # Ctrl-C reaches the whole process group; the parent alone decides what happens
     # (it stops the workers), so a worker never dies half-way through a message.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -169,7 +208,7 @@ def run_processes(chunks: Sequence[Chunk], handle: Handler, workers: int) -> Non
 
     if not chunks:
         return
-    metrics = _user_metrics()
+    metrics, scenarios = _user_metrics(), _user_scenarios()
     context = multiprocessing.get_context("spawn")
     messages = context.Queue()
     queue = list(reversed(chunks))  # pop() takes the next one
@@ -187,7 +226,7 @@ def run_processes(chunks: Sequence[Chunk], handle: Handler, workers: int) -> Non
         with _single_threaded_children():
             slot["process"] = context.Process(
                 target=_worker_main,
-                args=(slot["tasks"], messages, os.getpid(), metrics),
+                args=(slot["tasks"], messages, os.getpid(), metrics, scenarios),
                 daemon=True,
             )
             slot["process"].start()
