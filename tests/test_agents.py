@@ -502,6 +502,7 @@ def test_init_from_a_model_without_obstacle_slots_acts_the_same(tmp_path):
             scenarios=["pair:2", "triangle:2"],
             k_neighbours=3,
             total_timesteps=256,
+            batch_size=64,  # divides the 10 robots x 32 steps of a rollout
             run_name="narrow",
         )
     )
@@ -514,6 +515,7 @@ def test_init_from_a_model_without_obstacle_slots_acts_the_same(tmp_path):
             k_neighbours=3,
             obstacle_slots=4,
             total_timesteps=1,
+            batch_size=64,
             n_epochs=1,
             learning_rate=1e-12,
             run_name="wide",
