@@ -229,10 +229,14 @@ def test_save_video_mp4(tmp_path):
     imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
     frames = _frames(count=10, size=63)  # odd size: padded to even for H.264
     path = save_video(frames, tmp_path / "clip.mp4", fps=25)
+    # Closed while ffmpeg still streams: imageio-ffmpeg closes its pipes then, but
+    # leaves them to the garbage collector (a ResourceWarning) once ffmpeg has exited.
     reader = imageio_ffmpeg.read_frames(str(path))
     meta = next(reader)
+    reader.close()
     assert tuple(meta["size"]) == (64, 64)
-    assert sum(1 for _ in reader) == len(frames)
+    count, _ = imageio_ffmpeg.count_frames_and_secs(str(path))
+    assert count == len(frames)
 
 
 def test_save_video_rejects_bad_input(tmp_path):
