@@ -272,11 +272,13 @@ def test_a_long_label_is_refused_before_anything_runs(tmp_path, capsys):
         config(controllers=(ControllerSpec(label, "bench_helpers:Proportional"),))
     argv = cli(out)
     argv[1] = f"{label}=bench_helpers:Proportional"
-    assert main(argv) == 2
+    with pytest.raises(SystemExit) as refused:  # argparse: a bad option
+        main(argv)
+    assert refused.value.code == 2
     assert "too long" in capsys.readouterr().err and not out.exists()
-    # 40 four-byte characters are 160 bytes of a file name: too long as well.
+    # 41 three-byte letters are 123 bytes of a file name: too long as well.
     with pytest.raises(ValueError, match="too long"):
-        config(controllers=(ControllerSpec("\U0001f600" * 40, P.target),))
+        config(controllers=(ControllerSpec("\u6f22" * 41, P.target),))
     ok = "é" * 60  # 120 bytes: fits
     result = run(config(controllers=(ControllerSpec(ok, P.target),)), out)
     assert result.summary["rows"][0]["status"] == "ok"
