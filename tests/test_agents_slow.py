@@ -79,9 +79,11 @@ def test_mix_training_end_to_end(tmp_path):
         obs, _ = env.reset(seed=0)
         actions = LearnedController(env, result.model_path).act_batch(obs)
         assert actions.shape == (2, env.n_agents, 2)
-    with pytest.raises(ModelLoadError, match="not one it covers"):
+    # Any team of its family (hexagon too), but not another d.
+    LearnedController(formation_env.vector_env(1, scenario="hexagon"), result.model_path)
+    with pytest.raises(ModelLoadError, match="does not cover this task: d 0.2 m"):
         LearnedController(
-            formation_env.vector_env(1, scenario="hexagon"), result.model_path
+            formation_env.vector_env(1, scenario="hexagon", d=0.3), result.model_path
         )
     longer = make_config(**(json.loads((cfg.run_dir / "config.json").read_text())))
     longer.resume, longer.total_timesteps = True, 12_000
