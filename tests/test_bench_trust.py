@@ -155,6 +155,17 @@ def test_a_refused_run_creates_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_a_folder_with_only_a_render_takes_a_run(tmp_path):
+    pytest.importorskip("pygame")
+    pytest.importorskip("PIL")
+    out = tmp_path / "res"
+    argv = ["--render", "--controllers", "p=bench_helpers:Proportional", "--scenarios", "pair", "--env", "max_cycles=40", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    (video,) = (out / "videos").iterdir()
+    assert (out / MARKER).is_file()
+    assert main(cli(out)) == 0 and video.is_file()
+
+
 # ------------------------------------------------------------- model files (3)
 def _model_run(tmp_path: Path, weights: bytes) -> BenchConfig:
     model = tmp_path / "model.zip"

@@ -37,6 +37,7 @@ from formation_env.bench.storage import (
     atomic_writer,
     hold_folder,
     load_episode_log,
+    mark_folder,
     read_episodes,
 )
 from formation_env.policy import available_controllers, load_controller
@@ -643,8 +644,8 @@ def _open_folder(layout: Layout, resume: bool, overwrite: bool) -> None:
     try:
         root.mkdir(parents=True, exist_ok=True)
         # Judged again: another run may have filled the folder since the first look.
-        if _judge(layout, resume, overwrite) == "empty" and not layout.marker.exists():
-            atomic_write_text(layout.marker, layout.marker_text())
+        if _judge(layout, resume, overwrite) == "empty":
+            mark_folder(layout)
     except OSError as error:
         raise _os_error(root, error) from None
 

@@ -411,12 +411,18 @@ def _render(args: argparse.Namespace, config: BenchConfig) -> int:
 
     spec = config.controllers[0]
     scenario = config.scenarios[0] if args.scenarios or args.quick else "paper_exp2"
+    layout = Layout(Path(args.out))
     path = (
         Path(args.video)
         if args.video
-        else Layout(Path(args.out)).video(spec.label, scenario, args.seed)
+        else layout.video(spec.label, scenario, args.seed)
     )
     try:
+        if not args.video and layout.kind() in ("missing", "empty"):
+            # Ours, so that a benchmark run into it later finds a results folder.
+            from formation_env.bench.storage import mark_folder
+
+            mark_folder(layout)
         record = render_episode(
             spec.target,
             scenario,

@@ -249,7 +249,8 @@ class Layout:
 
         Returns:
             ``"missing"``, ``"file"`` (not a folder), ``"empty"`` (nothing but a
-            marker and a lock), ``"marked"`` (a results folder with a valid marker),
+            marker and a lock, and in a marked folder the ``videos/`` of
+            ``--render``), ``"marked"`` (a results folder with a valid marker),
             ``"bad_marker"``, ``"legacy"`` (no marker, but the ``run.json`` and
             ``episodes.jsonl`` of a run of an older formation-bench) or
             ``"foreign"`` (anything else).
@@ -261,7 +262,8 @@ class Layout:
         marked = self.marker.exists() or self.marker.is_symlink()
         if marked and self.marker_problem() is not None:
             return "bad_marker"
-        if not self.foreign_entries():
+        entries = self.foreign_entries()
+        if not entries or (marked and [p.name for p in entries] == [VIDEOS]):
             return "empty"
         if marked:
             return "marked"

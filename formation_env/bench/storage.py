@@ -32,6 +32,7 @@ __all__ = [
     "read_episodes",
     "load_episode_log",
     "hold_folder",
+    "mark_folder",
 ]
 
 
@@ -248,6 +249,16 @@ def read_episodes(
     if repair and not log.clean:
         _repair(path, log, warn)
     return log.records
+
+
+def mark_folder(layout: Layout) -> None:
+    """Create the results folder if missing and write its marker if absent.
+
+    Call it only on a folder judged missing or empty (:meth:`Layout.kind`).
+    """
+    layout.root.mkdir(parents=True, exist_ok=True)
+    if not layout.marker.exists():
+        atomic_write_text(layout.marker, layout.marker_text())
 
 
 @contextlib.contextmanager
