@@ -58,7 +58,7 @@ _P1, _P3, _P5, _P7, _P9, _P11, _P13 = _TANH_P
 _Q0, _Q2, _Q4, _Q6 = _TANH_Q
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _tanh(x):  # pragma: no cover - compiled
     """float32 tanh, within 4e-7 of torch's (checked by tests/test_inference.py)."""
     x = min(max(x, -_TANH_CLAMP), _TANH_CLAMP)

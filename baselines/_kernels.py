@@ -34,7 +34,7 @@ _GRADIENT, _PRINTED = 0, 1
 VARIANTS = {"gradient": _GRADIENT, "printed": _PRINTED}
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _separation(rx, ry, cx, cy, floor):  # pragma: no cover - compiled
     """``alpha_i - alpha_j`` and its squared length, floored as ``separations``."""
     ex, ey = -rx, -ry
@@ -49,7 +49,7 @@ def _separation(rx, ry, cx, cy, floor):  # pragma: no cover - compiled
     return ex, ey, r2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _disc(ox, oy, floor):  # pragma: no cover - compiled
     """``alpha_i - o`` and its squared length, floored as ``obstacle_separations``."""
     ex, ey = -ox, -oy
@@ -107,7 +107,7 @@ def _vector_field(fe, rel, desired, obstacles, mask, gains, out):  # pragma: no 
         _normalise(fx, fy, mu, eps_n, out, r)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _khatib_scale(variant, eta, bracket, denominator):  # pragma: no cover - compiled
     """As ``baselines.khatib._scale``: gradient of eq. (6), or eq. (8) as printed."""
     if variant == _GRADIENT:
@@ -249,14 +249,29 @@ _PADDING_B = 1e30
 
 @njit(cache=True)
 def _nearest(a, b, keep):  # pragma: no cover - compiled
-    """Indices of the ``keep`` lines nearest the origin, nearest first (``_nearest_lines``)."""
-    dist = np.empty(b.shape[0])
+    """Indices of the ``keep`` lines nearest the origin, nearest first.
+
+    As ``baselines.cbf._nearest_lines`` (signed distance ``b / ||a||``), by
+    insertion into a list of ``keep``: cheaper to compile and run than a sort for
+    the handful kept.
+    """
+    idx = np.empty(keep, np.int64)
+    best = np.empty(keep)
+    count = 0
     for j in range(b.shape[0]):
-        dist[j] = b[j] / np.sqrt(a[j, 0] * a[j, 0] + a[j, 1] * a[j, 1])
-    return np.argsort(dist)[:keep]
+        dist = b[j] / np.sqrt(a[j, 0] * a[j, 0] + a[j, 1] * a[j, 1])
+        if count == keep and not dist < best[keep - 1]:
+            continue
+        t = min(count, keep - 1)
+        while t > 0 and dist < best[t - 1]:
+            best[t], idx[t] = best[t - 1], idx[t - 1]
+            t -= 1
+        best[t], idx[t] = dist, j
+        count = min(count + 1, keep)
+    return idx[:count]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _feasible(ux, uy, a, b, scale):  # pragma: no cover - compiled
     """Whether ``u`` keeps every constraint ``a_j^T u <= b_j`` to the tolerance."""
     for j in range(b.shape[0]):
@@ -309,7 +324,7 @@ def _two_active(ux, uy, a, b, scale, near):  # pragma: no cover - compiled
     return best < np.inf, bx, by
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _cbf_rows(rel, desired, obstacles, mask, r, gains, a, b):  # pragma: no cover
     """Constraints of row ``r`` (``cbf_constraints``, then ``obstacle_constraints``)."""
     gamma, radius, margin = gains[1], gains[4], gains[5]
