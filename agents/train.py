@@ -47,6 +47,7 @@ import inspect
 import io
 import json
 import os
+import re
 import sys
 import time
 import warnings
@@ -1273,18 +1274,53 @@ def _show(value: Any) -> str:
     return json.dumps(value) if isinstance(value, (dict, list)) else repr(value)
 
 
+_METAVARS = {
+    "scenario": "NAME",
+    "scenarios": "NAME[:TEAMS]",
+    "distill_from": "SOURCE",
+    "out": "DIR",
+    "run_name": "NAME",
+    "init_from": "ZIP",
+}
+
+_SHORT = {
+    "scenarios": "mix only: the scenarios as NAME[:TEAMS] entries",
+    "total_timesteps": "Training budget [robot-steps]",
+    "features_width": "k-nearest: DeepSets features per neighbour slot",
+    "distill_from": "ppo only: DAgger from this teacher first (.zip or name)",
+    "distill_rounds": "DAgger rounds after the teacher's own rollouts",
+    "obstacle_slots": "k-nearest: obstacle slots the policy reads (0 or 4)",
+    "resume": "Continue the run folder's latest checkpoint",
+    "init_from": "Start from this model's weights (same scenario, algo)",
+    "env_kwargs": "Training env keyword arguments, e.g. '{\"dt\": 0.05}'",
+    "log_std_init": "Initial log std of the Gaussian policy [log action units]",
+    "residual_scale": "residual_ppo only: residual bound per component [u_max]",
+}
+"""One-line summaries where a field's first clause is longer than a help line (the
+full text, with units, is the field's docstring in :class:`TrainConfig`)."""
+
+_CLAUSE_END = re.compile(r"(?<!e\.g)\. |; ")
+
+
+def _summary(name: str, doc: str) -> str:
+    """An option's help summary: its doc's first clause, or its entry in _SHORT."""
+    if name in _SHORT:
+        return _SHORT[name]
+    text = doc.replace("``", "")
+    for _ in range(2):  # parentheses, nested ones too
+        text = re.sub(r"\s*\([^()]*\)", "", text)
+    return _CLAUSE_END.split(text)[0].rstrip(".")
+
+
 def _help_for(name: str, doc: str, runs: dict[str, TrainConfig]) -> str:
-    """A flag's help: its doc, then the value each preset runs with."""
-    values = {label: getattr(cfg, name) for label, cfg in runs.items()}
-    first_label, first = next(iter(values.items()))
-    if all(v == first for v in values.values()):
-        tail = f"(default: {_show(first)})"
+    """An option's one-line help: its summary and the default all presets share."""
+    values = [getattr(cfg, name) for cfg in runs.values()]
+    shown = _show(values[0])
+    if any(v != values[0] for v in values) or len(shown) > 16:
+        tail = "[per preset]"
     else:
-        others = "; ".join(
-            f"{label}: {_show(v)}" for label, v in list(values.items())[1:]
-        )
-        tail = f"(default: {_show(first)} for {first_label}; {others})"
-    return f"{doc} {tail}".replace("%", "%%")  # argparse formats help with %
+        tail = f"[{shown}]"
+    return f"{_summary(name, doc)} {tail}".replace("%", "%%")  # argparse formats %
 
 
 def _preset_diff(cfg: TrainConfig) -> dict[str, Any]:
@@ -1296,24 +1332,58 @@ def _preset_diff(cfg: TrainConfig) -> dict[str, Any]:
     }
 
 
+def presets_markdown() -> str:
+    """The presets as a markdown table (docs/training.md, "Options and presets").
+
+    Returns:
+        One row per option that some preset sets, one column per preset (the bare
+        command's first); a blank cell is ``TrainConfig``'s default, beside it.
+    """
+    runs = _preset_values()
+    diffs = {label: _preset_diff(cfg) for label, cfg in runs.items()}
+    names = [f.name for f in dataclasses.fields(TrainConfig)]
+    rows = [n for n in names if any(n in d for d in diffs.values())]
+    defaults = asdict(TrainConfig())
+    head = ["option", "default", *(f"`{label}`" for label in runs)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name in rows:
+        cells = [f"`--{name.replace('_', '-')}`", f"`{_show(defaults[name])}`"]
+        cells += [f"`{_show(d[name])}`" if name in d else "" for d in diffs.values()]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def options_markdown() -> str:
+    """Every option of ``formation-train`` as a markdown table (docs/training.md).
+
+    Returns:
+        One row per :class:`TrainConfig` field: the flag, its full docstring (with
+        units) and ``TrainConfig``'s default (the presets' values: :func:`presets_markdown`).
+    """
+    docs = _field_docs()
+    defaults = asdict(TrainConfig())
+    lines = ["| option | meaning | default |", "|---|---|---|"]
+    for name in (f.name for f in dataclasses.fields(TrainConfig)):
+        text = docs.get(name, "").replace("``", "`").replace("|", "\\|")
+        flag = f"`--{name.replace('_', '-')}`"
+        if isinstance(defaults[name], bool):
+            flag += f", `--no-{name.replace('_', '-')}`"
+        lines.append(f"| {flag} | {text} | `{_show(defaults[name])}` |")
+    return "\n".join(lines) + "\n"
+
+
 def _parser() -> argparse.ArgumentParser:
     runs = _preset_values()
-    lines = [
-        f"  {label}: {json.dumps(_preset_diff(cfg))}" for label, cfg in runs.items()
-    ]
     parser = argparse.ArgumentParser(
         prog="formation-train",
         description=(
             "Train PPO or residual PPO (parameter sharing over robots) on a "
             "formation_env scenario. Unset options take the preset of the scenario "
-            "and algo (each option below lists the values it runs with). Budgets and "
-            "intervals are in robot-steps; the budget is rounded up to whole "
-            "rollouts (n_steps * num_teams * n_agents), evaluations and checkpoints "
-            "happen at the first rollout boundary at or after each interval."
+            "and algo ([per preset]: the presets differ; their table and each "
+            "option's full text with units are in docs/training.md). Budgets and "
+            "intervals are in robot-steps."
         ),
-        epilog="presets (settings that differ from TrainConfig's defaults):\n"
-        + "\n".join(lines),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=lambda prog: argparse.HelpFormatter(prog, max_help_position=30),
         argument_default=argparse.SUPPRESS,
     )
     docs = _field_docs()
@@ -1322,38 +1392,35 @@ def _parser() -> argparse.ArgumentParser:
         flag = "--" + f.name.replace("_", "-")
         default = getattr(defaults, f.name)
         help_text = _help_for(f.name, docs.get(f.name, ""), runs)
+        kind = {int: "N", float: "X"}.get(type(default), "TEXT")
+        named = {"help": help_text, "metavar": _METAVARS.get(f.name, kind)}
         if isinstance(default, bool):
             parser.add_argument(
                 flag, action=argparse.BooleanOptionalAction, help=help_text
             )
         elif isinstance(default, dict):
-            parser.add_argument(flag, type=json.loads, metavar="JSON", help=help_text)
+            parser.add_argument(flag, type=json.loads, **(named | {"metavar": "JSON"}))
         elif f.name == "scenarios":
-            parser.add_argument(flag, type=str, nargs="+", help=help_text)
+            parser.add_argument(flag, type=str, nargs="+", **named)
         elif isinstance(default, list):
-            parser.add_argument(flag, type=int, nargs="+", help=help_text)
+            parser.add_argument(flag, type=int, nargs="+", **(named | {"metavar": "N"}))
         elif f.name == "k_neighbours":
-            parser.add_argument(flag, type=int, help=help_text)
+            parser.add_argument(flag, type=int, **(named | {"metavar": "K"}))
         elif f.name == "target_kl":
-            parser.add_argument(flag, type=float, help=help_text)
+            parser.add_argument(flag, type=float, **(named | {"metavar": "X"}))
         elif f.name in ("run_name", "init_from", "distill_from"):
-            parser.add_argument(flag, type=str, help=help_text)
+            parser.add_argument(flag, type=str, **named)
         else:
-            parser.add_argument(flag, type=type(default), help=help_text)
+            parser.add_argument(flag, type=type(default), **named)
     parser.add_argument(
         "--curriculum",
         metavar="NAME",
-        help="run the stages of a curriculum (agents.curriculum.CURRICULA: "
-        + ", ".join(_curricula())
-        + "), each from the last one's model; only --out, --seed, --progress-bar, "
-        "--tensorboard, --torch-threads and --verbose apply",
+        help="Run a curriculum's stages (" + ", ".join(_curricula()) + ")",
     )
     parser.add_argument(
         "--export",
         metavar="FOLDER",
-        help="after training, copy model.zip/.json to "
-        "FOLDER/<scenario>_<algo>.zip/.json "
-        "(agents/pretrained holds the shipped ones)",
+        help="Copy the model to FOLDER/<scenario>_<algo>.zip/.json",
     )
     return parser
 

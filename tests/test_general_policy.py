@@ -210,3 +210,33 @@ def test_the_benchmark_gives_a_learned_row_on_a_registered_scenario(
     assert (row["controller"], row["scenario"]) == ("residual_ppo", scenario.name)
     assert row["status"] == "ok" and row["episodes"] == 1 and row["n_agents"] == 4
     assert row["params"]["model"].endswith("mix_residual_ppo.zip")
+
+
+# ------------------------------------------------- formation-train --help and its docs
+def test_train_help_gives_each_option_one_line(capsys, monkeypatch):
+    from agents.train import main
+
+    monkeypatch.setenv("COLUMNS", "100")
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = capsys.readouterr().out
+    options = text.split("\noptions:\n", 1)[1].splitlines()
+    # A line of help text alone follows only an option too long to share its line.
+    for before, line in zip(options, options[1:], strict=False):
+        if line.startswith(" " * 30):
+            assert before.lstrip().startswith("--") and "  " not in before.strip(), line
+    assert len(text.splitlines()) < 80
+    assert "mix residual_ppo" not in text and "docs/training.md" in text
+
+
+def test_the_docs_hold_the_generated_options_and_presets_tables():
+    from pathlib import Path
+
+    from agents.train import PRESETS, options_markdown, presets_markdown
+
+    page = (Path(__file__).parents[1] / "docs" / "training.md").read_text()
+    assert options_markdown() in page and presets_markdown() in page
+    presets = presets_markdown()
+    for scenario, algo in PRESETS:
+        assert f"`{scenario} {algo}`" in presets.splitlines()[0]
+    assert "`--total-timesteps` | `2000000` | `6000000` | `1000000`" in presets

@@ -92,17 +92,15 @@ def test_cli_refuses_bad_intervals_with_a_message(tmp_path, capsys):
     assert not any(tmp_path.iterdir())
 
 
-def test_help_lists_the_values_each_preset_runs(capsys):
+def test_help_marks_the_options_the_presets_set(capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
     text = " ".join(capsys.readouterr().out.split())
-    # The bare command trains triangle ppo for 6 M robot-steps, not the dataclass's 2 M.
-    assert "(default: 6000000 for triangle ppo; pair ppo: 1000000;" in text
-    assert "other scenarios: 2000000)" in text
-    # learning_rate: every single-scenario preset runs 1e-3, the mix presets 5e-4.
-    assert "(default: 0.001 for triangle ppo;" in text
-    assert "mix residual_ppo: 0.0005" in text
-    assert "presets (settings that differ" in text
+    # The presets differ on the budget and the step size: the table is in the docs.
+    assert "--total-timesteps N Training budget [robot-steps] [per preset]" in text
+    assert "--learning-rate X Adam step size [per preset]" in text
+    assert "--gamma X Discount per env step [0.99]" in text
+    assert "docs/training.md" in text and "mix residual_ppo:" not in text
 
 
 def test_total_timesteps_is_rounded_to_whole_rollouts_with_a_note(tmp_path, capsys):
