@@ -1,5 +1,6 @@
 """The documentation site builds with mkdocs --strict (CI installs the docs extra)."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -24,6 +25,13 @@ def test_mkdocs_build_strict(tmp_path):
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-6000:]
     for page in ("environment", "extending", "speed", "paper", "results"):
         assert (site / page / "index.html").is_file(), page
+    # The results and paper pages show their figures, and the site carries the files.
+    for page in ("paper", "results"):
+        html = (site / page / "index.html").read_text(encoding="utf-8")
+        sources = re.findall(r'<img[^>]* src="([^"]+)"', html)
+        assert sources, f"docs/{page}.md shows no figure"
+        for source in sources:
+            assert (site / page / source).resolve().is_file(), (page, source)
     # The API reference is generated from the docstrings.
     api = (site / "api" / "envs" / "index.html").read_text(encoding="utf-8")
     assert "FormationGymVectorEnv" in api and "torchrl_env" in api

@@ -29,6 +29,7 @@ figure width. Every figure is written atomically.
 from __future__ import annotations
 
 import math
+import re
 import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -202,7 +203,7 @@ def _rate_cell(ax, by_key, key, scenario, controllers, styles) -> None:
 def _rates_page(rows, controllers, scenarios, styles) -> Any:
     by_key = {(r["controller"], r["scenario"]): r for r in rows}
     rates = _rate_metrics(rows)
-    band = 0.3 + 0.13 * max(3, len(controllers))  # inches per scenario row
+    band = 0.75 + 0.13 * max(3, len(controllers))  # inches per scenario row
     fig = _figure(_PAGE_WIDTH, 0.45 + band * len(scenarios))
     fig.suptitle("Rates [%] per scenario: dot, the rate; bar, its Wilson 95 % interval")
     subfigs = np.atleast_1d(fig.subfigures(len(scenarios), 1))
@@ -270,8 +271,10 @@ def _min_distance_page(traces, controllers, scenarios, styles) -> Any:
             )
             lowest = min(lowest, float(np.nanmin(ratio)))
             highest = max(highest, float(np.nanmax(ratio)))
-        ax.axhline(1.0, color="0.45", ls=(0, (6, 2)), lw=0.8, label="d (1.0)")
-        ax.axhline(0.98, color="#D55E00", ls=(0, (1, 1)), lw=0.9, label="0.98 d")
+        # Wide pale lines behind the data: no controller's thin line looks like them.
+        ax.axhline(1.0, color="0.72", lw=2.4, zorder=0, label="d (1.0)")
+        dotted = (0, (1, 0.8))
+        ax.axhline(0.98, color="0.72", ls=dotted, lw=2.4, zorder=0, label="0.98 d")
         _ratio_range(ax, lowest, highest)
         ax.set_title(f"{scenario} (episode 0)")
         ax.set_xlabel("time [s]")
@@ -513,12 +516,14 @@ def build_figures(
 
 def _stale_pages(plots: Path, keep: set[Path]) -> list[Path]:
     """Pages of an earlier, differently sized figure that this run does not write."""
-    found = []
-    for stem in ("rates", "min_distance", "time_to_formation"):
-        for path in [plots / f"{stem}.png", *plots.glob(f"{stem}_*.png")]:
-            if path.is_file() and path not in keep:
-                found.append(path)
-    return found
+    # Only names this module writes (a page number, digits only): a user's
+    # plots/rates_mine.png stays.
+    page = re.compile(r"(?:rates|min_distance|time_to_formation)(?:_\d+)?\.png")
+    return sorted(
+        path
+        for path in plots.glob("*.png")
+        if page.fullmatch(path.name) and path.is_file() and path not in keep
+    )
 
 
 def write_plots(
