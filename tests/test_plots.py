@@ -274,3 +274,25 @@ def test_terminal_table_refuses_a_width_too_small(run):
     summary, _, _ = run
     with pytest.raises(ValueError, match="width=10"):
         terminal_table(summary["rows"], width=10)
+
+
+def test_a_smaller_rerun_removes_the_pages_it_does_not_write(tmp_path):
+    rng = np.random.default_rng(1)
+
+    def summary(scenarios):
+        rows = [
+            summary_row(c, s, get_scenario(s).n_agents, [_record(c, s, 0, rng)])
+            for s in scenarios
+            for c in CONTROLLERS[:2]
+        ]
+        return {"rows": rows}
+
+    plots = tmp_path / "plots"
+    write_plots(summary(CANONICAL[:5]), [], tmp_path)
+    assert {p.name for p in plots.glob("rates*.png")} == {"rates_1.png", "rates_2.png"}
+    (plots / "rates_mine.png").write_bytes(b"a user's file")
+    written = write_plots(summary(CANONICAL[:2]), [], tmp_path)
+    assert {p.name for p in plots.glob("*.png")} == {p.name for p in written} | {
+        "rates_mine.png"
+    }
+    assert "rates.png" in {p.name for p in written}
