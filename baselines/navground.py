@@ -434,3 +434,10 @@ def social_force(env_or_task: Any, **params: Any) -> NavgroundController:
         The controller.
     """
     return _build("social_force", env_or_task, params)
+
+
+# Opt-in rows: one navground call per robot and step costs 0.1-4 ms (social force is
+# navground's Python implementation), which would multiply the standard suite's time;
+# `formation-bench --controllers orca hrvo social_force` runs them.
+for _factory in (orca, hrvo, social_force):
+    _factory.standard_suite = False

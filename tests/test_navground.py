@@ -231,3 +231,11 @@ def test_benchmark_reports_missing_navground_unavailable(tmp_path, monkeypatch):
     row = _bench(tmp_path, status=1)
     assert row["status"] == "unavailable"
     assert "formation-env[navground]" in row["error"]
+
+
+def test_the_behaviours_are_opt_in_rows_of_the_benchmark():
+    from formation_env.bench.benchmark import default_controllers
+
+    defaults = default_controllers()
+    assert "vector_field" in defaults
+    assert not {"orca", "hrvo", "social_force"} & set(defaults)

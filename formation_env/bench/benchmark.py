@@ -58,10 +58,25 @@ class ControllerUnavailable(Exception):
 
 
 def default_controllers() -> list[str]:
-    """Every installed controller name, in table order."""
-    names = list(available_controllers())
+    """Every installed controller of the standard suite, in table order.
+
+    A factory with ``standard_suite = False`` (navground's behaviours: their cost per
+    robot-step would multiply the suite's time) runs only when named.
+    """
+    names = [
+        name
+        for name, entry in available_controllers().items()
+        if _in_standard_suite(entry)
+    ]
     known = [name for name in PREFERRED_ORDER if name in names]
     return known + sorted(set(names) - set(known))
+
+
+def _in_standard_suite(entry: Any) -> bool:
+    try:
+        return bool(getattr(entry.load(), "standard_suite", True))
+    except Exception:  # noqa: BLE001 - the run reports it as unavailable
+        return True
 
 
 def check_target(target: str) -> None:
