@@ -426,3 +426,37 @@ def terminal_table(
     if notes:
         lines += [""] + [textwrap.fill(n, width, break_on_hyphens=False) for n in notes]
     return "\n".join(lines)
+
+
+def speed_table(
+    records: Sequence[Mapping[str, Any]], order: Sequence[str] = ()
+) -> str:
+    """Per controller: episodes, stepping time, episodes/s and robot-steps/s.
+
+    ``order`` lists the controllers in table order (others follow as met).
+
+    From the records' ``wall_s`` (each episode's share of its chunk's stepping time)
+    and ``length`` [steps] times ``n_agents``: what each controller cost in this run,
+    the env included, summed over its scenarios.
+    """
+    totals: dict[str, list[float]] = {}
+    for r in records:
+        wall, length = r.get("wall_s"), r.get("length")
+        if not isinstance(wall, (int, float)) or not isinstance(length, (int, float)):
+            continue
+        entry = totals.setdefault(r["controller"], [0, 0.0, 0.0])
+        entry[0] += 1
+        entry[1] += float(wall)
+        entry[2] += float(length) * int(r.get("n_agents") or 0)
+    lines = [f"{'controller':24s} {'episodes':>8s} {'stepping [s]':>12s} "
+             f"{'episodes/s':>10s} {'robot-steps/s':>14s}"]  # fmt: skip
+    names = [c for c in dict.fromkeys(order) if c in totals]
+    names += [c for c in totals if c not in names]
+    for name in names:
+        count, wall, steps = totals[name]
+        per = (lambda x: x / wall) if wall > 0 else (lambda x: float("nan"))
+        lines.append(
+            f"{name[:24]:24s} {count:8d} {wall:12.1f} {per(count):10.2f} "
+            f"{per(steps):14.3g}"
+        )
+    return "\n".join(lines)

@@ -131,6 +131,12 @@ class _Row:
     privileged: bool | None = None
     params: dict | None = None
     models: list[dict[str, str]] = field(default_factory=list)
+    max_cycles: int = 1
+
+    @property
+    def episode_work(self) -> int:
+        """Robot-steps of one full episode: the progress bar's unit of work."""
+        return self.n_agents * self.max_cycles
 
 
 @dataclass
@@ -143,6 +149,8 @@ class BenchResult:
         wall_s: wall time of the run [s].
         episodes_run: episodes recorded by this run (a resumed run skips the rest).
         plots: the figures written.
+        records: every episode record of the folder's rows (this run's and a
+            resumed run's earlier ones).
     """
 
     summary: dict[str, Any]
@@ -150,6 +158,7 @@ class BenchResult:
     wall_s: float
     episodes_run: int
     plots: list[Path] = field(default_factory=list)
+    records: list[dict] = field(default_factory=list)
 
     @property
     def all_failed(self) -> bool:
@@ -203,7 +212,8 @@ class _Writer:
         self.done.add(key)
         self.recorded += 1
         if self.progress is not None:
-            self.progress.update(1)
+            # Work, not episodes: a crowd30 episode is 200 triangle episodes' robot-steps.
+            self.progress.update(self.rows[key[:2]].episode_work)
         if self.on_episode is not None:
             self.on_episode(record)
 
@@ -498,7 +508,10 @@ def _probe(config: BenchConfig) -> dict[tuple[str, str], _Row]:
             unavailable = str(error)
         for scenario in config.scenarios:
             task = tasks[scenario]
-            row = _Row(spec, scenario, task.n_agents, config.episodes_for(scenario))
+            row = _Row(
+                spec, scenario, task.n_agents, config.episodes_for(scenario),
+                max_cycles=task.max_cycles,
+            )  # fmt: skip
             rows[(spec.label, scenario)] = row
             if unavailable:
                 row.status, row.error = "unavailable", unavailable
@@ -573,8 +586,22 @@ def _plan(config: BenchConfig, rows: dict, done: set, layout: Layout) -> list[Ch
                         ),
                     )
                 )
-    # Longest work first keeps the workers busy until the end.
-    return sorted(chunks, key=lambda c: -c.count * rows[c.row].n_agents ** 1.5)
+    return interleave(chunks, lambda c: c.count * rows[c.row].n_agents ** 1.5)
+
+
+def interleave(items: list, weight: Callable[[Any], float]) -> list:
+    """Heaviest, lightest, next heaviest, next lightest, ...
+
+    The heavy chunks still start early (no long chunk is left alone at the end), and
+    the rate the progress bar sees early is the run's mix, not the heaviest rows'.
+    """
+    ranked = sorted(items, key=lambda c: -weight(c))
+    order = []
+    while ranked:
+        order.append(ranked.pop(0))
+        if ranked:
+            order.append(ranked.pop())
+    return order
 
 
 def _cpu_seconds() -> float | None:
@@ -725,13 +752,61 @@ def _execute(settings: Mapping[str, Any], chunks: list[Chunk], writer: _Writer) 
 
 
 def _progress_bar(enabled: bool, total: int) -> Any:
+    """A bar over ``total`` robot-steps on a terminal, else a line every few seconds."""
     if not (enabled and total):
         return None
+    import sys
+
+    if not sys.stderr.isatty():
+        return _ProgressLines(total)
     try:
         from tqdm.auto import tqdm
     except ImportError:
-        return None
-    return tqdm(total=total, unit="episode", desc="formation-bench", disable=None)
+        return _ProgressLines(total)
+    return tqdm(
+        total=total, unit="robot-step", unit_scale=True, desc="formation-bench",
+        smoothing=0.05,
+    )  # fmt: skip
+
+
+class _ProgressLines:
+    """Progress as a line on stderr every ``interval`` seconds (logs, CI, pipes)."""
+
+    interval = 10.0
+
+    def __init__(self, total: int) -> None:
+        self.total, self.done = total, 0
+        self.started = self.last = time.monotonic()
+
+    def update(self, work: int) -> None:
+        self.done += work
+        now = time.monotonic()
+        if now - self.last >= self.interval or self.done >= self.total:
+            self.last = now
+            self.write(self._line(now - self.started))
+
+    def _line(self, elapsed: float) -> str:
+        share = self.done / self.total
+        left = elapsed * (1.0 - share) / share if share > 0 else float("nan")
+        return (
+            f"formation-bench: {share:6.1%} of {self.total / 1e6:.1f} M robot-steps, "
+            f"{_clock(elapsed)} elapsed, about {_clock(left)} left"
+        )
+
+    def write(self, text: str) -> None:
+        import sys
+
+        print(text, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        """Nothing to release (the last line was written at 100 %)."""
+
+
+def _clock(seconds: float) -> str:
+    if seconds != seconds:  # NaN: no rate yet
+        return "?"
+    minutes, secs = divmod(int(round(seconds)), 60)
+    return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
 
 
 def _run_info(
@@ -901,7 +976,9 @@ def _run_locked(
         raise _os_error(layout.root, error) from error
     done = {(r["controller"], r["scenario"], r["episode"]) for r in records}
     chunks = _plan(config, rows, done, layout)
-    bar = _progress_bar(options.progress, sum(len(c.record) for c in chunks))
+    bar = _progress_bar(
+        options.progress, sum(len(c.record) * rows[c.row].episode_work for c in chunks)
+    )
     by_id = {c.chunk_id: c for c in chunks}
     writer = _Writer(layout, done, by_id, rows, bar, options.on_episode)
     try:
@@ -932,7 +1009,8 @@ def _run_locked(
         finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     )
     atomic_write_json(layout.run, run_info)
-    return BenchResult(summary, layout.root, wall, writer.recorded, figures)
+    kept = [r for r in records if (r["controller"], r["scenario"]) in rows]
+    return BenchResult(summary, layout.root, wall, writer.recorded, figures, kept)
 
 
 def _summarise(config: BenchConfig, rows: dict, records: list[dict]) -> dict[str, Any]:

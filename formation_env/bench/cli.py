@@ -386,7 +386,7 @@ def _run(args: argparse.Namespace, config: BenchConfig, command: str) -> int:
 
 
 def _report(result) -> int:
-    from formation_env.bench.aggregate import terminal_table
+    from formation_env.bench.aggregate import speed_table, terminal_table
 
     rows = result.summary["rows"]
     print(terminal_table(rows))  # 100 columns; the full table is in summary.md
@@ -396,7 +396,12 @@ def _report(result) -> int:
     where = f"full table in {result.out / 'summary.md'}"
     if result.plots:
         where += f", plots in {result.out / 'plots'}"
-    print(f"\n{result.episodes_run} episodes in {result.wall_s:.1f} s; {where}")
+    print("\n" + speed_table(result.records, [row["controller"] for row in rows]))
+    total = len(result.records)
+    resumed = f" ({result.episodes_run} run now)" if total != result.episodes_run else ""
+    print(
+        f"\n{total} episodes in the folder{resumed}, {result.wall_s:.1f} s wall; {where}"
+    )
     if result.all_failed:
         _error(
             "no controller ran on any scenario (every row failed or is not available)"
