@@ -29,11 +29,11 @@ direction, so it changes no sign. Hence:
   ``r*`` of ``eta h(r) = k A`` below ``r_b`` (:func:`penetration_radius`): the
   deepest it goes under a constant pull. Bodies touch when ``r*`` falls below the
   front-point distance at which they can overlap.
-* **Degree normalisation** (``k / m_i``, :class:`baselines.vector_field.VectorFieldParams`
-  ``degree_normalised``) bounds the pull by ``k E`` whatever the degree, so the
-  boundary condition becomes ``k E <= eta epsilon d``: the two-robot condition.
+* **Degree normalisation** (``k / m_i``) bounds the pull by ``k E`` whatever the
+  degree, so the boundary condition becomes ``k E <= eta epsilon d``: the two-robot
+  condition.
 
-``docs/paper_findings.md`` section "The n-robot field" gives the numbers for the
+``docs/paper_findings.md``, section 5, gives the numbers for the
 standard suite; ``tests/test_n_robot.py`` checks every statement against the law
 itself (:func:`baselines.vector_field.composite_field`).
 """
