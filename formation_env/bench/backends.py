@@ -87,20 +87,7 @@ def _user_metrics() -> bytes | None:
     from formation_env.metrics import user_metrics
 
     metrics = user_metrics()
-    if not metrics:
-        return None
-    # cloudpickle (a dependency of gymnasium) also carries a lambda defined in a
-    # script or a test, which the standard pickle cannot.
-    import cloudpickle
-
-    try:
-        return cloudpickle.dumps(metrics)
-    except Exception as error:  # noqa: BLE001 - any pickling failure is reported
-        raise ValueError(
-            f"the registered metrics {[m.name for m in metrics]} cannot be sent to "
-            f"the worker processes ({type(error).__name__}: {error}); define their "
-            f"step functions in an importable module"
-        ) from error
+    return _pickled(metrics, "metrics", [m.name for m in metrics], "step functions")
 
 
 def _user_scenarios() -> bytes | None:
@@ -108,17 +95,25 @@ def _user_scenarios() -> bytes | None:
     from formation_env.scenarios import CANONICAL, SCENARIOS
 
     scenarios = [s for name, s in SCENARIOS.items() if name not in CANONICAL]
-    if not scenarios:
+    names = [s.name for s in scenarios]
+    return _pickled(scenarios, "scenarios", names, "start functions and hooks")
+
+
+def _pickled(items: Any, what: str, names: list[str], code: str) -> bytes | None:
+    """``items`` pickled for the worker processes, or ``None`` when there are none."""
+    if not items:
         return None
+    # cloudpickle (a dependency of gymnasium) also carries a lambda defined in a
+    # script or a test, which the standard pickle cannot.
     import cloudpickle
 
     try:
-        return cloudpickle.dumps(scenarios)
+        return cloudpickle.dumps(items)
     except Exception as error:  # noqa: BLE001 - any pickling failure is reported
         raise ValueError(
-            f"the registered scenarios {[s.name for s in scenarios]} cannot be sent "
-            f"to the worker processes ({type(error).__name__}: {error}); define "
-            f"their start functions and hooks in an importable module"
+            f"the registered {what} {names} cannot be sent to the worker processes "
+            f"({type(error).__name__}: {error}); define their {code} in an "
+            f"importable module"
         ) from error
 
 
