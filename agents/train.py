@@ -1072,6 +1072,8 @@ def _check_run_dir(cfg: TrainConfig) -> None:
             )
         return
     if not started:
+        if run_dir.is_dir():
+            return  # a run killed before its first file: nothing to lose, start over
         raise FileNotFoundError(
             f"--resume: no run in {run_dir}; start the run without --resume (or check "
             f"--out / --run-name)"

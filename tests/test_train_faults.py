@@ -184,6 +184,12 @@ def test_resume_refuses_other_settings(tmp_path):
         train(tiny(tmp_path, resume=True, run_name="typo"))
 
 
+def test_resume_of_a_run_killed_before_its_first_file_starts_over(tmp_path):
+    (tmp_path / "pair__ppo__0").mkdir()  # kill -9 right after the folder was made
+    train(tiny(tmp_path, resume=True, total_timesteps=256))
+    assert (tmp_path / "pair__ppo__0" / "model.json").is_file()
+
+
 def test_resume_without_a_complete_checkpoint_starts_over(tmp_path, uninterrupted):
     run_clean, _ = uninterrupted
     run = tmp_path / "pair__ppo__0"
