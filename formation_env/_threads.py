@@ -31,12 +31,15 @@ __all__ = ["configure", "threading_layer", "use_prange", "ONE_THREAD_PRANGE_MIN"
 LAYER = "workqueue"
 """The layer chosen when the user has not chosen one."""
 
-ONE_THREAD_PRANGE_MIN = 16384
+ONE_THREAD_PRANGE_MIN = 1024
 """Robots in a batch (``num_envs * n``) from which one thread runs the ``prange``
 kernels under the ``workqueue`` layer. Below it the hand-off to a worker costs more
-than numba's better code for ``prange`` loops gains (measured, under load: 0.1x to
-0.7x of the serial kernel at 64 to 1024 teams of 10; 1.1x at 4096 teams of 3, 1.6x
-at 8192 teams of 3)."""
+than numba's better code for ``prange`` loops gains. Measured on a lightly loaded
+machine (serial vs ``prange`` agent-steps/s): 1.77 vs 1.11 M at 64 x 3, 2.27 vs 2.02 M
+at 128 x 3, 2.84 vs 2.53 M at 64 x 10 and 2.01 vs 1.65 M at 16 x 30, but 2.91 vs
+4.73 M at 512 x 3, 3.36 vs 3.72 M at 128 x 10, 3.09 vs 6.13 M at 1024 x 3 and 3.13 vs
+7.84 M at 8192 x 3. Under heavy load the crossover moved up (0.1x to 0.7x at 64 to
+1024 teams of 10)."""
 
 
 def _launched() -> bool:

@@ -67,7 +67,8 @@ def test_one_thread_small_batches_take_the_serial_kernels():
     two = 2 if formation_env._threads.numba.config.NUMBA_NUM_THREADS >= 2 else 1
     many = FormationCore(16, n_agents=3, num_threads=two)
     assert many._parallel == (two > 1)
-    assert _threads.use_prange(16384, 1, 1, PARALLEL_MIN_ENVS)
+    assert _threads.use_prange(1024, 3, 1, PARALLEL_MIN_ENVS)
+    assert not _threads.use_prange(64, 10, 1, PARALLEL_MIN_ENVS)
     assert not _threads.use_prange(1, 30, 4, PARALLEL_MIN_ENVS)
 
 
