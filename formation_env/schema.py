@@ -115,16 +115,22 @@ def team_arrays(
     return infos
 
 
+_NUMBER_PLAN = tuple(
+    (f.key, f.column, {"clock": 0, "bool": 1}.get(f.source, 1 if f.kind == "bool" else 2))
+    for f in TEAM_FIELDS
+)  # (key, column, 0 clock / 1 flag / 2 float): resolved once, read every step
+
+
 def team_numbers(env_row: list[float], steps: int, dt: float) -> dict[str, Any]:
     """One team's instant as Python numbers, from its ``env_out`` row (a list)."""
     out: dict[str, Any] = {}
-    for f in TEAM_FIELDS:
-        if f.source == "clock":
-            out[f.key] = steps * dt
-        elif f.kind == "bool":
-            out[f.key] = env_row[f.column] != 0.0
+    for key, column, how in _NUMBER_PLAN:
+        if how == 2:
+            out[key] = env_row[column]
+        elif how == 1:
+            out[key] = env_row[column] != 0.0
         else:
-            out[f.key] = env_row[f.column]
+            out[key] = steps * dt
     return out
 
 

@@ -208,10 +208,13 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
         # Flat and numeric, the same keys from reset on (formation_env.envs.infos).
         team = self._team_info(result)
         own = result.agents(0)
-        return {
-            agent: dict(team, **{key: values[i] for key, values in own.items()})
-            for i, agent in enumerate(self.possible_agents)
-        }
+        keys, rows = tuple(own), zip(*own.values(), strict=True)
+        out = {}
+        for agent, row in zip(self.possible_agents, rows, strict=True):
+            info = team.copy()  # one copy per robot: callers may keep or change theirs
+            info.update(zip(keys, row))
+            out[agent] = info
+        return out
 
 
 def parallel_env(**kwargs: Any) -> FormationParallelEnv:
