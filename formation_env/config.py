@@ -653,6 +653,8 @@ def real_array(value: Any, what: str = "actions") -> np.ndarray:
     Raises:
         ValueError: naming ``what`` and the value.
     """
+    if type(value) is np.ndarray and value.dtype.kind in "fiu":
+        return value.astype(np.float64, copy=False)  # the usual call: nothing to parse
     if isinstance(value, (list, tuple)) and not _real_items(value):
         # numpy would promote [True, 0.5] to floats: look at the items themselves.
         raise ValueError(

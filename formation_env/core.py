@@ -57,6 +57,7 @@ from formation_env.schema import (
     AGENT_INFO_KEYS,
     STEP_INFO_KEYS,
     agent_lists,
+    agent_rows,
     team_arrays,
     team_numbers,
 )
@@ -143,6 +144,10 @@ class StepResult:
     def agents(self, b: int) -> dict[str, list]:
         """Environment ``b``'s per-robot quantities: ``AGENT_INFO_KEYS`` -> lists."""
         return agent_lists(self.agent_out[b].T.tolist())
+
+    def robots(self, b: int) -> list[dict[str, Any]]:
+        """Environment ``b``'s per-robot quantities, one dict per robot."""
+        return agent_rows(self.agent_out[b].tolist())
 
 
 class FormationCore:

@@ -27,6 +27,7 @@ __all__ = [
     "team_arrays",
     "team_numbers",
     "agent_lists",
+    "agent_rows",
 ]
 
 
@@ -132,6 +133,17 @@ def team_numbers(env_row: list[float], steps: int, dt: float) -> dict[str, Any]:
         else:
             out[key] = steps * dt
     return out
+
+
+_AGENT_KEYS_FLAGS = tuple((f.key, f.column, f.kind == "bool") for f in AGENT_FIELDS)
+
+
+def agent_rows(agent_out_b: list[list[float]]) -> list[dict[str, Any]]:
+    """Each robot's instant as a dict, from ``agent_out[b].tolist()`` (robot-major)."""
+    return [
+        {key: (row[c] != 0.0) if flag else row[c] for key, c, flag in _AGENT_KEYS_FLAGS}
+        for row in agent_out_b
+    ]
 
 
 def agent_lists(agent_rows: list[list[float]]) -> dict[str, list]:

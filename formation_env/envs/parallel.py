@@ -207,12 +207,10 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
     def _agent_infos(self, result: Any) -> dict[str, dict]:
         # Flat and numeric, the same keys from reset on (formation_env.envs.infos).
         team = self._team_info(result)
-        own = result.agents(0)
-        keys, rows = tuple(own), zip(*own.values(), strict=True)
         out = {}
-        for agent, row in zip(self.possible_agents, rows, strict=True):
+        for agent, own in zip(self.possible_agents, result.robots(0), strict=True):
             info = team.copy()  # one copy per robot: callers may keep or change theirs
-            info.update(zip(keys, row))
+            info.update(own)
             out[agent] = info
         return out
 
