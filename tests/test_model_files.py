@@ -8,7 +8,6 @@ import dataclasses
 import io
 import json
 import pickle
-import shutil
 import zipfile
 
 import numpy as np
@@ -17,7 +16,9 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 
+import model_helpers  # noqa: E402
 import torch  # noqa: E402
+from model_helpers import edit_meta, rewrite_zip  # noqa: E402
 
 import formation_env  # noqa: E402
 from agents.controller import LearnedController, ModelLoadError, load_model  # noqa: E402
@@ -29,30 +30,7 @@ torch.set_num_threads(1)
 
 
 def copy_model(tmp_path, key=("pair", "ppo"), name="model"):
-    source = pretrained()[key]
-    target = tmp_path / f"{name}.zip"
-    shutil.copy(source, target)
-    shutil.copy(source.with_suffix(".json"), target.with_suffix(".json"))
-    return target
-
-
-def edit_meta(path, **changes):
-    meta_file = path.with_suffix(".json")
-    meta = json.loads(meta_file.read_text())
-    meta.update(changes)
-    meta_file.write_text(json.dumps(meta))
-    return meta
-
-
-def rewrite_zip(path, name, payload):
-    """Replace one member of a model zip, and the metadata's hash to match."""
-    with zipfile.ZipFile(path) as archive:
-        members = {i.filename: archive.read(i.filename) for i in archive.infolist()}
-    members[name] = payload
-    with zipfile.ZipFile(path, "w") as archive:
-        for member, data in members.items():
-            archive.writestr(member, data)
-    edit_meta(path, sha256=sha256_file(path))
+    return model_helpers.copy_model(tmp_path, key, name)
 
 
 @pytest.mark.parametrize("key", sorted(pretrained()))

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import io
 import json
-import shutil
 import sys
 import zipfile
 
@@ -18,16 +17,17 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 
+import model_helpers  # noqa: E402
 import torch  # noqa: E402
 from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
+from model_helpers import edit_meta, rewrite_zip  # noqa: E402
 from stable_baselines3.common import policies  # noqa: E402
 
 import formation_env  # noqa: E402
 from agents.controller import LearnedController, ModelLoadError, load_model  # noqa: E402
 from agents.model_file import SCHEMA, read_metadata, write_metadata  # noqa: E402
 from agents.presets import pretrained  # noqa: E402
-from agents.runstate import sha256_file  # noqa: E402
 from formation_env.policy import check_params, load_controller, resolve  # noqa: E402
 
 torch.set_num_threads(1)
@@ -56,30 +56,7 @@ def sentinel(tmp_path, monkeypatch):
 
 
 def copy_model(tmp_path, key=("triangle", "residual_ppo"), name="model"):
-    source = pretrained()[key]  # ("square", algo): the general mix_<algo> model
-    target = tmp_path / f"{name}.zip"
-    shutil.copy(source, target)
-    shutil.copy(source.with_suffix(".json"), target.with_suffix(".json"))
-    return target
-
-
-def edit_meta(path, **changes):
-    meta_file = path.with_suffix(".json")
-    meta = json.loads(meta_file.read_text())
-    meta.update(changes)
-    meta_file.write_text(json.dumps(meta))
-    return meta
-
-
-def rewrite_zip(path, name, payload):
-    """Replace one member of a model zip, and the metadata's hash to match."""
-    with zipfile.ZipFile(path) as archive:
-        members = {i.filename: archive.read(i.filename) for i in archive.infolist()}
-    members[name] = payload
-    with zipfile.ZipFile(path, "w") as archive:
-        for member, data in members.items():
-            archive.writestr(member, data)
-    edit_meta(path, sha256=sha256_file(path))
+    return model_helpers.copy_model(tmp_path, key, name)
 
 
 def triangle():
