@@ -13,6 +13,7 @@ import numpy as np
 
 import formation_env.kernel as kernel
 from formation_env.dynamics._common import R_UNSAFE
+from formation_env.schema import ABSENT_CORE, EPISODE_FIELDS
 from formation_env.metrics import (
     LIVELOCK_ERROR,
     LIVELOCK_SPEED,
@@ -132,27 +133,25 @@ class EpisodeStats:
             & (final_error >= 0.5 * tail_first)
         )  # fmt: skip
         duration = T * dt
+        # The quantities the schema marks as derived (column None); the others are
+        # the kernel's accumulators as they are.
         values = {
             "success": success,
-            "collision": collision,
-            "violation": acc[:, kernel.A_VIOLATION] != 0.0,
             "trapped": trapped,
             "livelock": livelock,
-            "min_distance_ratio": acc[:, kernel.A_MIN_RATIO],
             **self._per_robot(envs),
             "final_error_m": final_error,
             "time_to_formation_s": np.where(
-                success, (acc[:, kernel.A_LAST_BAD] + 1) * dt, np.nan
+                success, (acc[:, kernel.A_LAST_BAD] + 1) * dt, ABSENT_CORE
             ),
-            "control_effort": acc[:, kernel.A_EFFORT],
             "chattering": acc[:, kernel.A_TV] / np.maximum(duration, 1e-300) / u_max,
-            "path_length_m": acc[:, kernel.A_PATH],
             "length": T,
             "duration_s": duration,
-            "return": acc[:, kernel.A_RETURN],
-            "obstacle_collision": acc[:, kernel.A_OBSTACLE_COLLISION] != 0.0,
-            "obstacle_clearance_ratio": acc[:, kernel.A_OBSTACLE_CLEARANCE],
         }
+        for f in EPISODE_FIELDS:
+            if f.column is not None:
+                column = acc[:, f.column]
+                values[f.key] = column != 0.0 if f.kind == "bool" else column
         for m in self.user:
             values[m.name] = self._user_acc[m.name][envs]
         out = {}

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.schema import AGENT_INFO_KEYS, STEP_INFO_KEYS
+from formation_env.schema import AGENT_INFO_KEYS, EPISODE_FIELDS, STEP_INFO_KEYS
 
 __all__ = [
     "Metric",
@@ -130,110 +130,11 @@ class Metric:
         return np.dtype({"bool": bool, "float": np.float64, "int": np.int64}[self.kind])
 
 
-_BUILTIN = (
-    Metric(
-        "success",
-        "error <= 0.05 d at the end and no collision",
-        "",
-        "rate",
-        "last",
-        kind="bool",
-    ),
-    Metric("collision", "two robot bodies overlapped", "", "rate", "any", kind="bool"),
-    Metric(
-        "violation",
-        "front points came closer than 0.98 d",
-        "",
-        "rate",
-        "any",
-        kind="bool",
-    ),
-    Metric(
-        "trapped",
-        "not successful, tail front-point speed below 1 % of u_max",
-        "",
-        "rate",
-        "last",
-        kind="bool",
-    ),
-    Metric(
-        "livelock",
-        "not successful, not trapped, tail speed >= 5 % of u_max, error < 2 d on the tail",
-        "",
-        "rate",
-        "last",
-        kind="bool",
-    ),
-    Metric("min_distance_ratio", "min front-point distance over d", "", "min", "min"),
-    Metric(
-        "obstacle_collision",
-        "a robot body touched an obstacle disc (also counts as a collision)",
-        "",
-        "rate",
-        "any",
-        kind="bool",
-    ),
-    Metric(
-        "obstacle_clearance_ratio",
-        "min front-point distance to an obstacle's edge over d (inf: no obstacle)",
-        "",
-        "min",
-        "min",
-    ),
-    Metric(
-        "safe_rate",
-        "fraction of robots never unsafe (closer than 0.98 d or touching)",
-        "",
-        "mean",
-        "min",
-    ),
-    Metric(
-        "finish_rate",
-        "fraction of robots with their own error <= 0.05 d at the end",
-        "",
-        "mean",
-        "last",
-    ),
-    Metric(
-        "robot_success_rate",
-        "fraction of robots both safe and finished",
-        "",
-        "mean",
-        "last",
-    ),
-    Metric("final_error_m", "formation error at the end", "m", "median", "last"),
-    Metric(
-        "time_to_formation_s",
-        "first time from which the error stays <= 0.05 d (NaN if never)",
-        "s",
-        "median_success",
-        "last",
-    ),
-    Metric(
-        "control_effort",
-        "time integral of ||u||^2, mean over robots",
-        "m^2/s",
-        "median",
-        "sum",
-    ),
-    Metric(
-        "chattering",
-        "total variation of u per second over u_max",
-        "1/s",
-        "median",
-        "sum",
-    ),
-    Metric(
-        "path_length_m",
-        "front-point path length, mean over robots",
-        "m",
-        "median",
-        "sum",
-    ),
-    Metric("length", "steps in the episode", "", None, "sum", kind="int"),
-    Metric("duration_s", "episode duration", "s", None, "sum"),
-    Metric("return", "episode return, mean over robots", "", None, "sum"),
+_BUILTIN = tuple(
+    Metric(f.key, f.doc, f.unit, f.aggregate, f.accumulate, kind=f.kind)
+    for f in EPISODE_FIELDS
 )
+"""The built-in metrics: the kernel's episode quantities of ``schema.EPISODE_FIELDS``."""
 
 _REGISTRY: dict[str, Metric] = {m.name: m for m in _BUILTIN}
 _VERSION = [0]

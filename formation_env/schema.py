@@ -6,7 +6,21 @@ the compiled kernel writes it (a column of the team's ``env_out`` or the robots'
 the single-team shells' flat infos, the Gymnasium vector env's and TorchRL's info keys
 and the metric registry's reserved names are all made from :data:`TEAM_FIELDS` and
 :data:`AGENT_FIELDS`, so a new instant quantity is one kernel column and one line here.
-The episode quantities are declared in :mod:`formation_env.metrics`.
+
+Every episode quantity (a built-in metric) is one :class:`EpisodeField` of
+:data:`EPISODE_FIELDS`: its public key, the kernel accumulator it is read from (or
+``None`` where :class:`~formation_env.episode.EpisodeStats` derives it), dtype, how it
+accumulates, how the benchmark aggregates it, whether it may be absent, and its
+column in the benchmark's tables. The metric registry's built-ins
+(:mod:`formation_env.metrics`), the core's ``infos["formation_episode"]``, every
+shell's flat ``formation_episode_<key>`` infos, TorchRL's specs, the benchmark's
+records and its tables are made from it.
+
+"Absent" has one convention: a quantity that does not exist (a time that never came)
+is NaN in the core (:data:`ABSENT_CORE`); the flat shell infos report it as ``+inf``
+(:data:`ABSENT_FLAT`, the infimum of an empty set of times, equal to itself so that
+PettingZoo's seed test passes) and the benchmark's JSON records as ``null``
+(:data:`ABSENT_RECORD`).
 """
 
 from __future__ import annotations
@@ -28,6 +42,14 @@ __all__ = [
     "team_numbers",
     "agent_lists",
     "agent_rows",
+    "EpisodeField",
+    "EPISODE_FIELDS",
+    "EPISODE_KEYS",
+    "ABSENT_KEYS",
+    "ABSENT_CORE",
+    "ABSENT_FLAT",
+    "ABSENT_RECORD",
+    "DISPLAY",
 ]
 
 
@@ -154,3 +176,102 @@ def agent_lists(agent_rows: list[list[float]]) -> dict[str, list]:
         else agent_rows[f.column]
         for f in AGENT_FIELDS
     }
+
+
+ABSENT_CORE = float("nan")
+"""The core's value of an episode quantity that does not exist (``EpisodeField.absent``)."""
+ABSENT_FLAT = float("inf")
+"""The same in the flat ``formation_episode_<key>`` shell infos (equal to itself)."""
+ABSENT_RECORD = None
+"""The same in the benchmark's JSON records (``null``)."""
+
+
+@dataclass(frozen=True)
+class EpisodeField:
+    """One quantity of an episode (a built-in metric).
+
+    Attributes:
+        key: the public key (``infos["formation_episode"][key]``, the flat
+            ``formation_episode_<key>``, the record field).
+        doc: one line that says what it measures.
+        unit: SI unit, ``""`` for flags and ratios.
+        kind: ``"bool"``, ``"float"`` or ``"int"`` (dtype of the episode value).
+        accumulate: how the steps make the episode's value (``any``, ``min``,
+            ``max``, ``sum``, ``mean``, ``last``; what the kernel does).
+        aggregate: how the benchmark aggregates a row's episodes
+            (``formation_env.metrics.AGGREGATES``).
+        column: the kernel accumulator read as is (``kernel.A_*``; a flag where
+            ``kind`` is ``"bool"``), or ``None`` where ``EpisodeStats`` derives it.
+        absent: the quantity may not exist (a time that never came): NaN in the
+            core, ``+inf`` in flat infos, ``null`` in records.
+        display: ``(header, scale, digits)`` of its column in the benchmark's tables,
+            or ``None`` for a header made from the key and unit.
+    """
+
+    key: str
+    doc: str
+    unit: str
+    kind: str
+    accumulate: str
+    aggregate: str | None
+    column: int | None = None
+    absent: bool = False
+    display: tuple[str, float, int] | None = None
+
+    @property
+    def row_key(self) -> str | None:
+        """Key in a benchmark row: ``<key>_rate`` for rates, else the key."""
+        if self.aggregate is None:
+            return None
+        return f"{self.key}_rate" if self.aggregate == "rate" else self.key
+
+
+_E = EpisodeField
+EPISODE_FIELDS = (
+    _E("success", "error <= 0.05 d at the end and no collision", "", "bool", "last", "rate"),
+    _E("collision", "two robot bodies overlapped", "", "bool", "any", "rate",
+       kernel.A_COLLISION),
+    _E("violation", "front points came closer than 0.98 d", "", "bool", "any", "rate",
+       kernel.A_VIOLATION),
+    _E("trapped", "not successful, tail front-point speed below 1 % of u_max", "",
+       "bool", "last", "rate"),
+    _E("livelock", "not successful, not trapped, tail speed >= 5 % of u_max, error < "
+       "2 d on the tail", "", "bool", "last", "rate"),
+    _E("min_distance_ratio", "min front-point distance over d", "", "float", "min",
+       "min", kernel.A_MIN_RATIO, display=("min dist / d [-]", 1.0, 3)),
+    _E("obstacle_collision", "a robot body touched an obstacle disc (also counts as a "
+       "collision)", "", "bool", "any", "rate", kernel.A_OBSTACLE_COLLISION),
+    _E("obstacle_clearance_ratio", "min front-point distance to an obstacle's edge "
+       "over d (inf: no obstacle)", "", "float", "min", "min",
+       kernel.A_OBSTACLE_CLEARANCE),
+    _E("safe_rate", "fraction of robots never unsafe (closer than 0.98 d or touching)",
+       "", "float", "min", "mean", display=("robots safe [%]", 100.0, 1)),
+    _E("finish_rate", "fraction of robots with their own error <= 0.05 d at the end",
+       "", "float", "last", "mean", display=("robots finished [%]", 100.0, 1)),
+    _E("robot_success_rate", "fraction of robots both safe and finished", "", "float",
+       "last", "mean", display=("robot success [%]", 100.0, 1)),
+    _E("final_error_m", "formation error at the end", "m", "float", "last", "median",
+       display=("final error [mm]", 1000.0, 1)),
+    _E("time_to_formation_s", "first time from which the error stays <= 0.05 d (NaN "
+       "if never)", "s", "float", "last", "median_success", absent=True,
+       display=("time to formation [s]", 1.0, 2)),
+    _E("control_effort", "time integral of ||u||^2, mean over robots", "m^2/s",
+       "float", "sum", "median", kernel.A_EFFORT,
+       display=("control effort [m²/s]", 1.0, 4)),
+    _E("chattering", "total variation of u per second over u_max", "1/s", "float",
+       "sum", "median", display=("chattering [1/s]", 1.0, 2)),
+    _E("path_length_m", "front-point path length, mean over robots", "m", "float",
+       "sum", "median", kernel.A_PATH, display=("path [m]", 1.0, 3)),
+    _E("length", "steps in the episode", "", "int", "sum", None),
+    _E("duration_s", "episode duration", "s", "float", "sum", None),
+    _E("return", "episode return, mean over robots", "", "float", "sum", None,
+       kernel.A_RETURN),
+)  # fmt: skip
+"""The episode quantities (built-in metrics), in record order."""
+
+EPISODE_KEYS = tuple(f.key for f in EPISODE_FIELDS)
+"""The built-in episode keys, in record order."""
+ABSENT_KEYS = frozenset(f.key for f in EPISODE_FIELDS if f.absent)
+"""Episode keys whose value may not exist (NaN in the core, ``+inf`` flat)."""
+DISPLAY = {f.row_key: f.display for f in EPISODE_FIELDS if f.display is not None}
+"""Benchmark row key -> ``(header, scale, digits)`` of its table column."""

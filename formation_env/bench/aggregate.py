@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from formation_env.metrics import Metric, episode_metrics
+from formation_env.schema import DISPLAY
 
 __all__ = [
     "ROW_KEYS",  # noqa: F822 - module __getattr__, follows the registry
@@ -205,17 +206,10 @@ def without_timing(summary: Mapping[str, Any]) -> dict[str, Any]:
 
 
 _DISPLAY = {
-    # row key: (header, scale, digits); other metrics get a header from their name.
-    "min_distance_ratio": ("min dist / d [-]", 1.0, 3),
-    "final_error_m": ("final error [mm]", 1000.0, 1),
-    "time_to_formation_s": ("time to formation [s]", 1.0, 2),
-    "control_effort": ("control effort [m²/s]", 1.0, 4),
-    "chattering": ("chattering [1/s]", 1.0, 2),
-    "path_length_m": ("path [m]", 1.0, 3),
+    # row key: (header, scale, digits), from the schema; other metrics get a header
+    # from their name.
+    **DISPLAY,
     "steps_per_s": ("steps/s [1/s]", 1.0, 0),
-    "safe_rate": ("robots safe [%]", 100.0, 1),
-    "finish_rate": ("robots finished [%]", 100.0, 1),
-    "robot_success_rate": ("robot success [%]", 100.0, 1),
 }
 
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from formation_env.metrics import episode_metrics as registered_metrics
 from formation_env.metrics import registry_version
+from formation_env.schema import ABSENT_FLAT, ABSENT_KEYS
 
 __all__ = [
     "EPISODE_DONE_KEY",
@@ -50,8 +51,8 @@ EPISODE_PREFIX = "formation_episode_"
 EPISODE_DONE_KEY = "formation_episode_done"
 """Flat key that is true on the step that ends an episode."""
 
-_NEVER = frozenset({"time_to_formation_s"})
-"""Times that may not exist: ``inf`` then (see the module docstring)."""
+_NEVER = ABSENT_KEYS
+"""Quantities that may not exist: ``ABSENT_FLAT`` (``inf``) then (``schema.EpisodeField``)."""
 
 
 _CACHE: dict[str, Any] = {"version": None}
@@ -101,7 +102,7 @@ def _flat(episode: dict[str, Any], b: int) -> dict[str, Any]:
         values = episode.get(key)
         value = kind(0) if values is None else kind(values[b].item())
         if key in _NEVER and value != value:  # NaN: the time does not exist
-            value = float("inf")
+            value = ABSENT_FLAT
         out[EPISODE_PREFIX + key] = value
     return out
 
@@ -151,7 +152,7 @@ def batched_episode(core_infos: dict[str, Any], num_envs: int) -> dict[str, np.n
         if key in episode and done.any():
             value = np.asarray(episode[key])
             if key in _NEVER:
-                value = np.where(np.isnan(value), np.inf, value)
+                value = np.where(np.isnan(value), ABSENT_FLAT, value)
             value = np.where(done, value, 0).astype(kind)
         else:
             value = np.zeros(num_envs, dtype=kind)
