@@ -17,6 +17,7 @@ import numpy as np
 
 from formation_env import rollout
 from formation_env.policy import BatchController
+from formation_env.schema import EPISODE_FIELDS
 
 __all__ = ["evaluate", "run_episodes", "summarise"]
 
@@ -46,20 +47,32 @@ def run_episodes(
     return rollout.run_episodes(controller, episodes, seed, chunk, **env_kwargs)
 
 
+_SUMMARY = (
+    "success", "collision", "violation", "trapped", "min_distance_ratio",
+    "final_error_m", "time_to_formation_s",
+)  # fmt: skip
+"""The episode quantities a summary reports, each aggregated as its schema field says."""
+_REDUCE = {"rate": np.mean, "min": np.min, "median": np.median}
+
+
 def summarise(metrics: dict[str, np.ndarray]) -> dict[str, Any]:
-    """Benchmark-style summary of per-episode metrics (JSON values)."""
+    """Benchmark-style summary of per-episode metrics (JSON values).
+
+    Keys are the benchmark's row keys (``success_rate``, ``min_distance_ratio``,
+    ...), aggregated as ``formation_env.schema.EPISODE_FIELDS`` declares.
+    """
     success = metrics["success"].astype(bool)
-    ttf = metrics["time_to_formation_s"][success]
-    return {
-        "episodes": int(len(success)),
-        "success_rate": float(success.mean()),
-        "collision_rate": float(metrics["collision"].mean()),
-        "violation_rate": float(metrics["violation"].mean()),
-        "trapped_rate": float(metrics["trapped"].mean()),
-        "min_distance_ratio": float(np.min(metrics["min_distance_ratio"])),
-        "final_error_m": float(np.median(metrics["final_error_m"])),
-        "time_to_formation_s": float(np.median(ttf)) if len(ttf) else None,
-    }
+    out: dict[str, Any] = {"episodes": int(len(success))}
+    for field in EPISODE_FIELDS:
+        if field.key not in _SUMMARY:
+            continue
+        values = metrics[field.key]
+        if field.aggregate == "median_success":
+            values = values[success]
+            out[field.row_key] = float(np.median(values)) if len(values) else None
+        else:
+            out[field.row_key] = float(_REDUCE[field.aggregate](values))
+    return out
 
 
 def evaluate(
