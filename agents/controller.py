@@ -68,6 +68,7 @@ from agents.model_file import (
     read_metadata,
     task_record,
 )
+from agents.policy_spec import EXTRACTORS, PolicySpec, SafePolicyModel, policy_spec
 from agents.residual import BASE_DIM, augment, compose, make_base
 from agents.runstate import sha256_file
 from formation_env.neighbours import knn_layout, knn_observation
@@ -240,30 +241,6 @@ def family_problems(metadata: dict[str, Any], task: Any) -> list[str]:
     return problems
 
 
-class SafePolicyModel:
-    """The policy of an SB3 PPO zip, rebuilt without unpickling anything.
-
-    Has what acting needs: ``policy`` (an SB3 ``ActorCriticPolicy`` in eval mode),
-    ``observation_space``, ``action_space``, ``num_timesteps`` and ``predict``.
-    """
-
-    def __init__(self, policy: Any, num_timesteps: int | None) -> None:
-        self.policy = policy
-        self.observation_space = policy.observation_space
-        self.action_space = policy.action_space
-        self.num_timesteps = num_timesteps
-
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, Any]:
-        """SB3's ``predict`` of the policy."""
-        return self.policy.predict(observation, state, episode_start, deterministic)
-
-
 def _readable(data: dict[str, Any], key: str, field: str) -> str:
     """A readable attribute SB3 writes next to a pickled entry (never unpickled)."""
     entry = data.get(key)
@@ -283,43 +260,19 @@ def _member(archive: zipfile.ZipFile, name: str) -> bytes:
     return archive.read(name)
 
 
-def _hidden(net_arch: Any) -> tuple[list[int], list[int]]:
-    """The policy and value layer widths of a ``net_arch``, each bounded."""
+def _bounded(net_arch: Any) -> None:
+    """Refuse a ``net_arch`` wider or deeper than the safe loader builds."""
     if isinstance(net_arch, dict) and set(net_arch) == {"pi", "vf"}:
         pi, vf = net_arch["pi"], net_arch["vf"]
     else:
         pi = vf = net_arch
     for widths in (pi, vf):
         ok = isinstance(widths, list) and len(widths) <= MAX_LAYERS
-        if not ok or not all(
-            type(w) is int and 1 <= w <= MAX_WIDTH for w in widths
-        ):
+        if not ok or not all(type(w) is int and 1 <= w <= MAX_WIDTH for w in widths):
             raise ValueError(
                 f"its net_arch {net_arch!r} is not at most {MAX_LAYERS} layers of 1 to "
                 f"{MAX_WIDTH} units; not a formation-train network"
             )
-    return pi, vf
-
-
-def _expected_shapes(
-    extractor: Any, pi: list[int], vf: list[int]
-) -> dict[str, tuple[int, ...]]:
-    """Every tensor of SB3's ``ActorCriticPolicy`` with these parts, by name."""
-    shapes = {"log_std": (2,)}
-    for prefix in ("features_extractor", "pi_features_extractor", "vf_features_extractor"):
-        for name, tensor in extractor.state_dict().items():
-            shapes[f"{prefix}.{name}"] = tuple(tensor.shape)
-    for net, widths in (("policy_net", pi), ("value_net", vf)):
-        inputs = extractor.features_dim
-        for i, width in enumerate(widths):  # Linear, Tanh, Linear, Tanh, ...
-            shapes[f"mlp_extractor.{net}.{2 * i}.weight"] = (width, inputs)
-            shapes[f"mlp_extractor.{net}.{2 * i}.bias"] = (width,)
-            inputs = width
-    last_pi = pi[-1] if pi else extractor.features_dim
-    last_vf = vf[-1] if vf else extractor.features_dim
-    shapes |= {"action_net.weight": (2, last_pi), "action_net.bias": (2,)}
-    shapes |= {"value_net.weight": (1, last_vf), "value_net.bias": (1,)}
-    return shapes
 
 
 def _compare_shapes(state: Any, expected: dict[str, tuple[int, ...]]) -> None:
@@ -336,10 +289,8 @@ def _compare_shapes(state: Any, expected: dict[str, tuple[int, ...]]) -> None:
             )
 
 
-def _network_kwargs(data: dict[str, Any], metadata: dict[str, Any]) -> tuple:
-    """The extractor class and kwargs and the hidden widths, checked, nothing built."""
-    from agents.features import FormationFeatures, NeighbourSetFeatures
-
+def _zip_spec(data: dict[str, Any], metadata: dict[str, Any]) -> PolicySpec:
+    """The network the zip's readable data claim, checked against the metadata's."""
     kwargs = ast.literal_eval(
         _readable(data, "policy_kwargs", "features_extractor_kwargs")
     )
@@ -347,29 +298,25 @@ def _network_kwargs(data: dict[str, Any], metadata: dict[str, Any]) -> tuple:
     extractor = _readable(data, "policy_kwargs", "features_extractor_class")
     activation = _readable(data, "policy_kwargs", "activation_fn")
     k = knn_slots(metadata)
-    cls = FormationFeatures if k is None else NeighbourSetFeatures
-    if cls.__name__ not in extractor or "Tanh" not in activation:
+    kind = "formation" if k is None else "neighbour_set"
+    if EXTRACTORS[kind] not in extractor or "Tanh" not in activation:
         raise ValueError(
             f"network ({extractor}, {activation}) is not formation-train's; load it "
             f"with safe=False only if you trust the file"
         )
-    extra = BASE_DIM if metadata["algo"] == "residual_ppo" else 0
-    if k is not None:
-        width = kwargs.get("width") if isinstance(kwargs, dict) else None
-        if type(width) is not int or not 1 <= width <= MAX_WIDTH:
-            raise ValueError(f"its features width {width!r} is not 1 to {MAX_WIDTH}")
-        expected = {"k": k, "extra": extra, "width": width}
-        if knn_obstacle_slots(metadata):
-            expected["obstacles"] = knn_obstacle_slots(metadata)
-    else:
-        expected = {"n_agents": metadata["n_agents"], "extra": extra}
-    if kwargs != expected:
+    width = kwargs.get("width") if isinstance(kwargs, dict) else None
+    if k is not None and (type(width) is not int or not 1 <= width <= MAX_WIDTH):
+        raise ValueError(f"its features width {width!r} is not 1 to {MAX_WIDTH}")
+    _bounded(net_arch)
+    spec = policy_spec(metadata, net_arch=net_arch, features_width=width)
+    if kwargs != spec.extractor_kwargs:
+        extra = spec.extractor_kwargs["extra"]
         raise ValueError(
             f"its network takes {kwargs}, but the metadata says a {metadata['algo']} "
             f"model for {metadata.get('n_agents')} robots (extra inputs {extra}); the "
             f"metadata does not belong to this model"
         )
-    return cls, kwargs, _hidden(net_arch)
+    return spec
 
 
 def _safe_policy(path: Path, metadata: dict[str, Any], device: str) -> SafePolicyModel:
@@ -377,35 +324,21 @@ def _safe_policy(path: Path, metadata: dict[str, Any], device: str) -> SafePolic
 
     Sizes are checked before anything is built: the zip's members against their
     bounds, the network's widths against :data:`MAX_WIDTH`, and every tensor's shape
-    against the network the metadata and the zip's data describe.
+    against the network the metadata and the zip's data describe
+    (:func:`agents.policy_spec.policy_spec`, the one training builds).
     """
     import torch
-    from gymnasium import spaces
-    from stable_baselines3.common.policies import ActorCriticPolicy
-    from torch import nn
 
     with zipfile.ZipFile(path) as archive:
         data = json.loads(_member(archive, "data"))
         weights = _member(archive, "policy.pth")
-    cls, kwargs, (pi, vf) = _network_kwargs(data, metadata)
-    extra = BASE_DIM if metadata["algo"] == "residual_ppo" else 0
-    box = spaces.Box(-np.inf, np.inf, (metadata["obs_dim"] + extra,), np.float32)
+    spec = _zip_spec(data, metadata)
     state = torch.load(io.BytesIO(weights), map_location=device, weights_only=True)
     # The extractor alone is small (its widths are bounded); the MLP is not built
     # until every tensor's shape fits.
-    _compare_shapes(state, _expected_shapes(cls(box, **kwargs), pi, vf))
-    policy = ActorCriticPolicy(
-        box,
-        spaces.Box(-1.0, 1.0, (2,), np.float32),
-        lambda _: 0.0,
-        net_arch={"pi": pi, "vf": vf},
-        activation_fn=nn.Tanh,
-        features_extractor_class=cls,
-        features_extractor_kwargs=kwargs,
-    )
+    _compare_shapes(state, spec.shapes())
+    policy = spec.build(device)
     policy.load_state_dict(state, strict=True)
-    policy.to(device)
-    policy.set_training_mode(False)
     return SafePolicyModel(policy, data.get("num_timesteps"))
 
 
