@@ -16,7 +16,21 @@ from typing import Any
 import numpy as np
 
 import formation_env.neighbours  # noqa: F401 - registers the k-nearest hook
-from formation_env.dynamics import dynamics_models, get_dynamics
+from formation_env.checks import (
+    MAX_WEIGHT,
+    bounded,
+    check_actions,
+    check_initial_state,
+    integer,
+    number,
+    real_array,
+    validate_seed,
+)
+from formation_env.checks import choice as _choice
+from formation_env.dynamics import get_dynamics
+from formation_env.dynamics.base import registered_dynamics
+from formation_env.dynamics.params import MAX_RATE, check_param, param_fields
+from formation_env.dynamics.unicycle import UnicycleParams
 from formation_env.formation import GRAPHS, SHAPES, FormationSpec
 from formation_env.kinematics import INTEGRATORS
 from formation_env.obstacles import check_goal, check_obstacles, first_overlap
@@ -40,6 +54,9 @@ __all__ = [
     "validate_seed",
     "check_actions",
     "check_initial_state",
+    "real_array",
+    "MAX_RATE",
+    "MAX_WEIGHT",
 ]
 
 RENDER_MODES = ("human", "rgb_array")
@@ -154,6 +171,7 @@ class EnvConfig:
 
 
 _FIELDS = {f.name for f in fields(EnvConfig)}
+_DEFAULT_VALUES = {f.name: f.default for f in fields(EnvConfig)}
 
 MAX_AGENTS = 1000
 """Largest team. Each robot observes every other one (``obs_dim = 7 n - 2`` floats per
@@ -169,14 +187,10 @@ front-point speeds of the last ``ceil(0.1 max_cycles)`` steps (the ``trapped`` m
 MAX_COMMAND_DELAY = 1000
 """Longest command delay [steps] (a buffer of ``delay * n * 2`` floats per env)."""
 
-
-MAX_RATE = 1000.0
-"""Bound of ``u_max`` [m/s] and ``wheel_speed_max`` [rad/s]."""
-
-MAX_WEIGHT = 1e9
-"""Bound of each reward weight and noise level (rewards stay finite when summed)."""
-
-_LENGTHS = ("ell", "wheel_radius", "axle_length", "body_radius")
+# Bounds and units of the env-level numbers. A dynamics model's parameters (u_max,
+# ell, the wheels, actuation_noise, wheel_accel_max, ...) are its Params' fields,
+# checked by their metadata (formation_env.dynamics.params).
+_LENGTHS = ("body_radius",)
 _OPTIONAL_LENGTHS = ("d", "spacing", "spawn_radius")
 _WEIGHTS = (
     "reward_progress",
@@ -185,15 +199,12 @@ _WEIGHTS = (
     "reward_control",
     "reward_formation",
     "heading_noise",
-    "actuation_noise",
 )
-_UPPER = {"dt": 1.0, "u_max": MAX_RATE, "wheel_speed_max": MAX_RATE}
+_UPPER = {"dt": 1.0}
 _UPPER.update(dict.fromkeys(_LENGTHS + _OPTIONAL_LENGTHS, MAX_LENGTH))
 _UPPER.update(dict.fromkeys(_WEIGHTS, MAX_WEIGHT), position_noise=MAX_LENGTH)
 _UNITS = dict.fromkeys(_LENGTHS + _OPTIONAL_LENGTHS + ("position_noise",), " m")
-_UNITS.update(dt=" s", u_max=" m/s", wheel_speed_max=" rad/s", heading_noise=" rad")
-_UPPER["wheel_accel_max"] = 1e6  # rad/s^2; inf (no limit) is allowed separately
-_UNITS["wheel_accel_max"] = " rad/s^2"
+_UNITS.update(dt=" s", heading_noise=" rad")
 
 
 class UnknownKeywordError(TypeError, ValueError):
@@ -203,65 +214,6 @@ class UnknownKeywordError(TypeError, ValueError):
     TorchRL's ``GymEnv`` rely on it), and a ``ValueError`` for callers that caught the
     earlier ``ValueError``.
     """
-
-
-def _is_real(value: Any) -> bool:
-    """A real number that is not a bool (``True`` is no duration) nor a string."""
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
-        value, (bool, np.bool_)
-    )
-
-
-def _number(name: str, value: Any) -> float:
-    if not _is_real(value):
-        hint = ""
-        if isinstance(value, str):
-            hint = f"; write {name}={value.strip()} (a number, not a string)"
-        elif isinstance(value, (bool, np.bool_)):
-            hint = "; booleans are not numbers here"
-        raise ValueError(
-            f"{name} must be a real number, got {name} = {value!r} "
-            f"({type(value).__name__}){hint}"
-        )
-    return float(value)
-
-
-def _bounded(name: str, value: Any, positive: bool) -> float:
-    """A finite number in ``(0, upper]`` (or ``[0, upper]``) with its unit in errors."""
-    x = _number(name, value)
-    upper, unit = _UPPER[name], _UNITS.get(name, "")
-    low_ok = x > 0 if positive else x >= 0
-    if not (math.isfinite(x) and low_ok and x <= upper):
-        what = "positive" if positive else ">= 0"
-        raise ValueError(
-            f"{name} must be {what} and finite, at most {upper:g}{unit}, got "
-            f"{name} = {value!r}"
-        )
-    return x
-
-
-def _choice(name: str, value: Any, options: tuple) -> Any:
-    try:
-        known = value in options
-    except TypeError:  # unhashable or uncomparable: certainly not an option
-        known = False
-    if not known or isinstance(value, (bool, np.bool_)):
-        raise ValueError(
-            f"{name} must be one of {list(options)}, got {name} = {value!r}"
-        )
-    return value
-
-
-def _integer(name: str, value: Any, low: int, high: int | None = None) -> int:
-    if (
-        isinstance(value, (bool, np.bool_))
-        or not isinstance(value, (int, np.integer))
-        or value < low
-        or (high is not None and value > high)
-    ):
-        bound = f">= {low}" if high is None else f"in [{low}, {high}]"
-        raise ValueError(f"{name} must be an integer {bound}, got {name} = {value!r}")
-    return int(value)
 
 
 def _offsets(value: Any) -> list[list[float]]:
@@ -282,7 +234,7 @@ def _offsets(value: Any) -> list[list[float]]:
             raise ValueError(
                 f"formation offset {i} must be an [x, y] pair in m, got {row!r}"
             )
-        x, y = (_number(f"formation[{i}]", v) for v in row)
+        x, y = (number(f"formation[{i}]", v) for v in row)
         if not (math.isfinite(x) and math.isfinite(y)) or max(abs(x), abs(y)) > (
             MAX_LENGTH
         ):
@@ -311,38 +263,66 @@ def _unknown(kwargs: dict[str, Any]) -> None:
         )
 
 
+def _bounded(name: str, value: Any, positive: bool) -> float:
+    """An env-level number within its bound, with its unit in errors."""
+    return bounded(name, value, positive, _UPPER[name], _UNITS.get(name, ""))
+
+
+def _dynamics_fields(dynamics: Any) -> dict[str, dataclasses.Field]:
+    """The ``Params`` field that checks each env kwarg a dynamics model reads.
+
+    The chosen model's own field wins; a kwarg it does not read is checked by the
+    registered model that does (so ``ell`` is checked with ``dynamics="point"`` too,
+    as every kwarg is).
+    """
+    models = list(registered_dynamics().values())
+    if isinstance(dynamics, str):
+        try:
+            models.append(type(get_dynamics(dynamics)))
+        except (TypeError, ValueError):
+            pass  # an unknown model: make_config refuses the name below
+    table: dict[str, dataclasses.Field] = {}
+    for model in models:
+        if model.Params is not None:
+            table.update(param_fields(model.Params))
+    return {name: f for name, f in table.items() if name in _FIELDS}
+
+
 def _normalise(kwargs: dict[str, Any]) -> dict[str, Any]:
     """Checked kwargs with numbers as Python floats and ints (JSON values)."""
     out = dict(kwargs)
-    for name in ("dt", "u_max", "wheel_speed_max") + _LENGTHS:
+    if "dt" in out:
+        out["dt"] = _bounded("dt", out["dt"], positive=True)
+    for name, f in _dynamics_fields(out.get("dynamics", "unicycle")).items():
+        # None stands for "the model's default" where the config's default is None.
+        if name in out and not (out[name] is None and _DEFAULT_VALUES[name] is None):
+            out[name] = check_param(f, out[name])
+    for name in _LENGTHS:
         if name in out:
             out[name] = _bounded(name, out[name], positive=True)
     for name in _OPTIONAL_LENGTHS:
         if out.get(name) is not None:
             out[name] = _bounded(name, out[name], positive=True)
-    if out.get("wheel_accel_max") is not None and out["wheel_accel_max"] != float(
-        "inf"
-    ):
-        # inf is allowed: no acceleration limit (the unicycle model).
-        out["wheel_accel_max"] = _bounded(
-            "wheel_accel_max", out["wheel_accel_max"], positive=True
-        )
     for name in _WEIGHTS + ("position_noise",):
         if name in out:
             out[name] = _bounded(name, out[name], positive=False)
     if out.get("n_agents") is not None:
-        out["n_agents"] = _integer("n_agents", out["n_agents"], 2, MAX_AGENTS)
+        out["n_agents"] = integer("n_agents", out["n_agents"], 2, MAX_AGENTS)
     if out.get("max_cycles") is not None:
-        out["max_cycles"] = _integer("max_cycles", out["max_cycles"], 1, MAX_CYCLES)
+        out["max_cycles"] = integer("max_cycles", out["max_cycles"], 1, MAX_CYCLES)
     if "command_delay" in out:
-        out["command_delay"] = _integer(
+        out["command_delay"] = integer(
             "command_delay", out["command_delay"], 0, MAX_COMMAND_DELAY
         )
     if out.get("k_neighbours") is not None:
-        out["k_neighbours"] = _integer(
+        out["k_neighbours"] = integer(
             "k_neighbours", out["k_neighbours"], 1, MAX_AGENTS
         )
-    for name in ("terminate_on_collision", "terminate_on_success", "continuous_actions"):
+    for name in (
+        "terminate_on_collision",
+        "terminate_on_success",
+        "continuous_actions",
+    ):
         if name in out and not isinstance(out[name], (bool, np.bool_)):
             raise ValueError(f"{name} must be true or false, got {out[name]!r}")
         if name in out:
@@ -360,11 +340,12 @@ def _normalise(kwargs: dict[str, Any]) -> dict[str, Any]:
 def _check_model_kwargs(cfg: EnvConfig) -> None:
     """Refuse a kwarg that only another dynamics model reads (it would be ignored)."""
     mine = set(get_dynamics(cfg.dynamics).config_params)
-    for name in dynamics_models():
-        for key in get_dynamics(name).config_params:
+    models = registered_dynamics()
+    for model in models.values():
+        for key in model.config_params:
             if key not in mine and getattr(cfg, key, None) is not None:
                 readers = sorted(
-                    m for m in dynamics_models() if key in get_dynamics(m).config_params
+                    name for name, m in models.items() if key in m.config_params
                 )
                 raise ValueError(
                     f"{key}={getattr(cfg, key)!r} applies only to dynamics "
@@ -402,9 +383,9 @@ def make_config(**kwargs: Any) -> EnvConfig:
                         f"geometry), so {name}={getattr(cfg, name)!r} cannot apply; "
                         f"drop {name}, or pass formation=<offsets> without a scenario"
                     )
-    _choice("dynamics", cfg.dynamics, tuple(dynamics_models()))
+    model = get_dynamics(cfg.dynamics)  # refuses an unknown name, listing the known
     _choice("action_type", cfg.action_type, ("front_point", "unicycle"))
-    if get_dynamics(cfg.dynamics).point and cfg.action_type == "unicycle":
+    if model.point and cfg.action_type == "unicycle":
         raise ValueError(
             "point robots (dynamics='point') take front-point velocities only; use "
             "action_type='front_point' or dynamics='unicycle'"
@@ -485,8 +466,7 @@ def build_task(cfg: EnvConfig) -> tuple[TaskInfo, Scenario | None]:
                 formation.n,
                 spawn_radius=cfg.spawn_radius,
             )
-    v_max = cfg.wheel_speed_max * cfg.wheel_radius
-    omega_max = 2.0 * cfg.wheel_radius * cfg.wheel_speed_max / cfg.axle_length
+    wheels = UnicycleParams.from_config(cfg)  # the task reports them for any model
     point = get_dynamics(cfg.dynamics).point
     task = TaskInfo(
         formation=formation,
@@ -497,8 +477,8 @@ def build_task(cfg: EnvConfig) -> tuple[TaskInfo, Scenario | None]:
         dt=float(cfg.dt),
         u_max=float(cfg.u_max),
         ell=0.0 if point else float(cfg.ell),
-        v_max=v_max,
-        omega_max=omega_max,
+        v_max=wheels.v_max,
+        omega_max=wheels.omega_max,
         wheel_radius=cfg.wheel_radius,
         axle_length=cfg.axle_length,
         wheel_speed_max=cfg.wheel_speed_max,
@@ -571,215 +551,3 @@ def _check_spawn_room(
     else:
         radius = max(0.5, 2.0 * float(np.abs(formation.offsets).max()))
     check_start_room(formation.n, formation.d, radius)
-
-
-def validate_seed(seed: Any, num_envs: int = 1) -> list[int] | None:
-    """Check a ``reset`` seed and expand it to one seed per environment.
-
-    Only integers are seeds: ``5.0``, ``True`` and ``"5"`` are refused alike (a float
-    or a string would have to be rounded or parsed, and a bool is no seed).
-
-    Args:
-        seed: ``None``, a non-negative integer ``s`` (environment ``b`` gets ``s + b``)
-            or a sequence of ``num_envs`` non-negative integers.
-        num_envs: number of environments.
-
-    Returns:
-        ``None`` for ``None``, else ``num_envs`` Python ints.
-
-    Raises:
-        ValueError: anything else, naming the value and the fix. Nothing is changed,
-            so a core that calls this before touching its generators keeps a failed
-            ``reset`` side-effect free.
-    """
-    if seed is None:
-        return None
-    fix = f"pass a non-negative int, or a list of {num_envs} of them"
-
-    def one(value: Any, what: str) -> int:
-        if (
-            isinstance(value, (bool, np.bool_))
-            or not isinstance(value, (int, np.integer))
-            or value < 0
-        ):
-            raise ValueError(
-                f"{what} must be a non-negative integer, got {value!r} "
-                f"({type(value).__name__}); {fix}"
-            )
-        return int(value)
-
-    if isinstance(seed, (int, np.integer, bool, np.bool_, float, np.floating, str)):
-        first = one(seed, "seed")
-        if first + num_envs - 1 >= 2**63:
-            raise ValueError(f"seed {seed} + {num_envs - 1} exceeds 2**63 - 1; {fix}")
-        return [first + b for b in range(num_envs)]
-    if isinstance(seed, np.ndarray) and seed.ndim != 1:
-        raise ValueError(f"seed array must be 1-D, got shape {seed.shape}; {fix}")
-    try:
-        seeds = list(seed)
-    except TypeError:
-        raise ValueError(
-            f"seed must be an integer or a sequence, got {seed!r}; {fix}"
-        ) from None
-    if len(seeds) != num_envs:
-        raise ValueError(f"seed must hold {num_envs} seeds, got {len(seeds)}; {fix}")
-    return [one(s, f"seed[{b}]") for b, s in enumerate(seeds)]
-
-
-def _real_items(items: list | tuple) -> bool:
-    """No bool, string or other non-number inside a (nested) list of actions."""
-    for item in items:
-        if isinstance(item, np.ndarray):
-            if item.dtype.kind not in "fiu":
-                return False
-        elif isinstance(item, (list, tuple)):
-            if not _real_items(item):
-                return False
-        elif isinstance(item, (bool, np.bool_)) or not isinstance(
-            item, (int, float, np.integer, np.floating)
-        ):
-            return False
-    return True
-
-
-def real_array(value: Any, what: str = "actions") -> np.ndarray:
-    """``value`` as a float64 array if it holds real numbers only, else refuse it.
-
-    The one conversion every shell applies to actions: ints and floats (Python or
-    numpy) pass; bools, strings, complex numbers, ragged nests and other objects are
-    refused alike, in every shell (``np.asarray(..., dtype=float)`` would silently
-    parse ``"0.5"`` and take ``True`` as 1).
-
-    Raises:
-        ValueError: naming ``what`` and the value.
-    """
-    if type(value) is np.ndarray and value.dtype.kind in "fiu":
-        return value.astype(np.float64, copy=False)  # the usual call: nothing to parse
-    if isinstance(value, (list, tuple)) and not _real_items(value):
-        # numpy would promote [True, 0.5] to floats: look at the items themselves.
-        raise ValueError(
-            f"{what} must be real numbers (int or float), got {value!r}; bools, "
-            f"strings and objects are not actions"
-        )
-    try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError) as error:  # ragged
-        raise ValueError(
-            f"{what} must be real numbers, got {value!r} ({error})"
-        ) from None
-    if arr.dtype.kind == "c":
-        raise ValueError(
-            f"{what} must be real numbers, got complex values; pass the real part "
-            f"(np.real(...)) if that is what you meant"
-        )
-    if arr.dtype.kind not in "fiu":
-        raise ValueError(
-            f"{what} must be real numbers (int or float), got dtype {arr.dtype} "
-            f"({value!r}); bools, strings and objects are not actions"
-        )
-    return arr.astype(np.float64, copy=False)
-
-
-def check_actions(
-    actions: Any, num_envs: int, n_agents: int, names: list[str] | None = None
-) -> np.ndarray:
-    """Check an action array without changing anything; return it as float64.
-
-    Args:
-        actions: ``(num_envs, n_agents, 2)`` real numbers (``(n_agents, 2)`` when
-            ``num_envs == 1``).
-        num_envs: number of environments.
-        n_agents: robots per environment.
-        names: agent names for messages (default ``robot_<i>``).
-
-    Returns:
-        A float64 array ``(num_envs, n_agents, 2)`` (a view of the input if it was one).
-
-    Raises:
-        ValueError: complex, non-numeric, wrong shape, NaN or inf, naming the
-            environment and robot.
-    """
-    arr = real_array(actions, "actions")
-    expected = (num_envs, n_agents, 2)
-    if arr.shape == (n_agents, 2) and num_envs == 1:
-        arr = arr[None]
-    if arr.shape != expected:
-        raise ValueError(
-            f"actions must have shape {expected} (num_envs, n_agents, 2), got "
-            f"{arr.shape}"
-        )
-    if not np.isfinite(np.add.reduce(arr, axis=None)):
-        finite = np.isfinite(arr)
-        if not finite.all():
-            b, i = np.argwhere(~finite.all(axis=-1))[0]
-            name = names[i] if names is not None else f"robot_{i}"
-            raise ValueError(
-                f"action of {name} (environment {b}) is not finite: "
-                f"{arr[b, i].tolist()}; actions must be finite numbers in [-1, 1]"
-            )
-    return arr
-
-
-def check_initial_state(
-    initial: Any, num_envs: int, n_agents: int, point: bool, body_diameter: float
-) -> np.ndarray:
-    """Check ``reset(options={"initial_state": ...})`` poses; change nothing.
-
-    Args:
-        initial: ``(n, 3)`` ``[x, y, theta]`` [m, m, rad] (``(n, 2)`` for point robots),
-            or one per environment ``(num_envs, n, 3)``.
-        num_envs: number of environments.
-        n_agents: robots per environment.
-        point: point robots (no heading).
-        body_diameter: [m] bodies closer than this overlap.
-
-    Returns:
-        ``(num_envs, n, 3)`` float64 poses (heading 0 for point robots).
-
-    Raises:
-        ValueError: not real numbers, wrong shape, non-finite, beyond
-            :data:`MAX_LENGTH` (positions) or ``1e6`` rad (headings), or overlapping
-            bodies, naming the robots.
-    """
-    arr = np.asarray(initial) if not isinstance(initial, np.ndarray) else initial
-    if arr.dtype.kind == "O" or arr.dtype.kind not in "fiu":
-        try:
-            arr = np.array(initial, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"initial_state must be real numbers [m, m, rad], got {initial!r}"
-            ) from None
-    if arr.dtype.kind == "c":
-        raise ValueError("initial_state must be real numbers, got complex values")
-    arr = arr.astype(np.float64)
-    width = 2 if point else 3
-    if arr.shape == (n_agents, width):
-        arr = np.broadcast_to(arr, (num_envs, n_agents, width))
-    if arr.shape != (num_envs, n_agents, width):
-        what = "[x, y]" if point else "[x, y, theta]"
-        raise ValueError(
-            f"initial_state must have shape ({n_agents}, {width}) ({what} per robot) "
-            f"or ({num_envs}, {n_agents}, {width}), got {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("initial_state holds NaN or inf; give finite poses")
-    if np.abs(arr[..., :2]).max() > MAX_LENGTH:
-        raise ValueError(
-            f"initial_state positions must lie within +-{MAX_LENGTH:g} m, got "
-            f"{np.abs(arr[..., :2]).max():.3g} m"
-        )
-    if not point and np.abs(arr[..., 2]).max() > 1e6:
-        raise ValueError("initial_state headings must be within +-1e6 rad")
-    poses = np.zeros((num_envs, n_agents, 3))
-    poses[..., :width] = arr
-    centres = poses[..., :2]
-    gaps = np.linalg.norm(centres[:, :, None] - centres[:, None], axis=-1)
-    gaps[:, np.arange(n_agents), np.arange(n_agents)] = np.inf
-    if (gaps < body_diameter).any():
-        b, i, j = np.argwhere(gaps < body_diameter)[0]
-        raise ValueError(
-            f"initial_state places robot_{i} and robot_{j} {gaps[b, i, j]:.4g} m apart, "
-            f"closer than the body diameter {body_diameter:.4g} m (they overlap); move "
-            f"them apart"
-        )
-    return poses

@@ -7,17 +7,51 @@ exactly (constant velocity over the step).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numba import njit, prange
 
+from formation_env.checks import MAX_WEIGHT
 from formation_env.dynamics._common import clip_unit, delay_command, store
 from formation_env.dynamics.base import Dynamics, register_dynamics
+from formation_env.dynamics.params import MAX_RATE, Params, param
 
-__all__ = ["Point"]
+__all__ = ["Point", "PointParams", "PACKED"]
 
-P_DT, P_UMAX, P_NOISE = range(3)
+PACKED = ("dt", "u_max", "actuation_noise")
+"""The kernel's parameter vector, in order (:meth:`PointParams.pack` writes it)."""
+
+P_DT, P_UMAX, P_NOISE = range(len(PACKED))
+
+
+@dataclass(frozen=True)
+class PointParams(Params):
+    """Parameters of ``dynamics="point"``."""
+
+    u_max: float = param(
+        0.1,
+        unit="m/s",
+        high=MAX_RATE,
+        doc="front-point speed per unit action (the paper's mu)",
+    )
+    actuation_noise: float = param(
+        0.0,
+        unit="-",
+        high=MAX_WEIGHT,
+        positive=False,
+        doc="relative std of each applied velocity component per step",
+    )
+
+    def pack(self, *, dt: float, action_type: str, integrator: str) -> np.ndarray:
+        """The vector of :data:`PACKED` (exact integration: no integrator code)."""
+        values = {
+            "dt": dt,
+            "u_max": self.u_max,
+            "actuation_noise": self.actuation_noise,
+        }
+        return np.array([values[name] for name in PACKED], dtype=np.float64)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -60,9 +94,7 @@ class Point(Dynamics):
 
     name = "point"
     point = True
-
-    def params(self, task: Any, config: Any) -> np.ndarray:  # noqa: D102
-        return np.array([task.dt, task.u_max, config.actuation_noise], dtype=np.float64)
+    Params = PointParams
 
     def kernel(self, parallel: bool) -> Any:  # noqa: D102
         return advance_parallel if parallel else advance_serial

@@ -9,6 +9,7 @@ wheel noise, and the integrator (exact arc by default).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -27,10 +28,30 @@ from formation_env.dynamics._common import (
     wheels_of,
 )
 from formation_env.dynamics.base import Dynamics, register_dynamics
+from formation_env.dynamics.params import MAX_RATE, param, param_fields
+from formation_env.dynamics.point import PointParams
+from formation_env.scenarios import MAX_LENGTH
 
-__all__ = ["Unicycle"]
+__all__ = ["Unicycle", "UnicycleParams", "PACKED"]
 
-# Parameter vector layout (see Unicycle.params).
+PACKED = (
+    "dt",
+    "u_max",
+    "ell",
+    "v_max",
+    "omega_max",
+    "wheel_radius",
+    "axle_length",
+    "wheel_speed_max",
+    "actuation_noise",
+    "integrator",
+    "front_point",
+    "limit",
+)
+"""The kernel's parameter vector, in order (:meth:`UnicycleParams.pack` writes it)."""
+
+# numba reads module-level ints; unpacking fails at import if the names and PACKED
+# disagree in length.
 (
     P_DT,
     P_UMAX,
@@ -44,7 +65,7 @@ __all__ = ["Unicycle"]
     P_INT,
     P_FP,
     P_LIM,
-) = range(12)
+) = range(len(PACKED))
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -104,38 +125,67 @@ def advance_parallel(active, actions, poses, extra, rs, delay, noise, params):  
             advance_env(b, actions, poses, rs, delay, noise, params)
 
 
-def unicycle_params(task: Any, config: Any) -> np.ndarray:
-    """Parameter vector of the unicycle kernels (shared with ``unicycle_accel``)."""
-    # Front-point actions in [-1, 1] ask for at most sqrt(2) u_max, so wheel speeds of
-    # at most sqrt(2) u_max sqrt(1 + (L / 2 ell)^2) / r; a limit above that never
-    # binds, and the saturation (an identity then) is skipped.
-    peak = (
-        np.sqrt(2.0)
-        * task.u_max
-        * np.hypot(1.0, 0.5 * task.axle_length / task.ell)
-        / task.wheel_radius
-    )
-    front_point = task.action_type == "front_point"
-    limit = not (front_point and task.wheel_speed_max >= peak * (1 + 1e-9))
-    from formation_env.kinematics import INTEGRATORS
+@dataclass(frozen=True)
+class UnicycleParams(PointParams):
+    """Parameters of ``dynamics="unicycle"``: the front point's and the wheels'.
 
-    return np.array(
-        [
-            task.dt,
-            task.u_max,
-            task.ell,
-            task.v_max,
-            task.omega_max,
-            task.wheel_radius,
-            task.axle_length,
-            task.wheel_speed_max,
-            config.actuation_noise,
-            INTEGRATORS.index(config.integrator),
-            1.0 if front_point else 0.0,
-            1.0 if limit else 0.0,
-        ],
-        dtype=np.float64,
+    A unicycle is driven through its front point, so it has the point's ``u_max``
+    and ``actuation_noise`` (there: relative noise on each wheel's speed).
+    """
+
+    ell: float = param(
+        0.028, unit="m", high=MAX_LENGTH, doc="front-point offset (YSR-A)"
     )
+    wheel_radius: float = param(0.022, unit="m", high=MAX_LENGTH, doc="r (YSR-A)")
+    axle_length: float = param(
+        0.0712, unit="m", high=MAX_LENGTH, doc="L, between the wheels (YSR-A)"
+    )
+    wheel_speed_max: float = param(
+        10.5,
+        unit="rad/s",
+        high=MAX_RATE,
+        doc="wheel-speed limit, above the 10.4 rad/s any in-range front-point "
+        "action asks for",
+    )
+
+    @property
+    def v_max(self) -> float:
+        """Linear speed per unit ``action_type="unicycle"`` action [m/s]."""
+        return self.wheel_speed_max * self.wheel_radius
+
+    @property
+    def omega_max(self) -> float:
+        """Angular speed per unit ``action_type="unicycle"`` action [rad/s]."""
+        return 2.0 * self.wheel_radius * self.wheel_speed_max / self.axle_length
+
+    def limit_binds(self, front_point: bool) -> bool:
+        """Whether the wheel-speed limit can change a command (else it is skipped)."""
+        # Front-point actions in [-1, 1] ask for at most sqrt(2) u_max, so wheel
+        # speeds of at most sqrt(2) u_max sqrt(1 + (L / 2 ell)^2) / r; a limit above
+        # that never binds, and the saturation (an identity then) is skipped.
+        peak = (
+            np.sqrt(2.0)
+            * self.u_max
+            * np.hypot(1.0, 0.5 * self.axle_length / self.ell)
+            / self.wheel_radius
+        )
+        return not (front_point and self.wheel_speed_max >= peak * (1 + 1e-9))
+
+    def pack(self, *, dt: float, action_type: str, integrator: str) -> np.ndarray:
+        """The vector of :data:`PACKED` (``dt`` [s]; the rest in the fields' units)."""
+        from formation_env.kinematics import INTEGRATORS
+
+        front_point = action_type == "front_point"
+        values = {
+            **{name: getattr(self, name) for name in param_fields(type(self))},
+            "dt": dt,
+            "v_max": self.v_max,
+            "omega_max": self.omega_max,
+            "integrator": INTEGRATORS.index(integrator),
+            "front_point": 1.0 if front_point else 0.0,
+            "limit": 1.0 if self.limit_binds(front_point) else 0.0,
+        }
+        return np.array([values[name] for name in PACKED], dtype=np.float64)
 
 
 @register_dynamics
@@ -143,9 +193,7 @@ class Unicycle(Dynamics):
     """Differential-drive robot (eq. 19) with wheel-speed limits and wheel noise."""
 
     name = "unicycle"
-
-    def params(self, task: Any, config: Any) -> np.ndarray:  # noqa: D102
-        return unicycle_params(task, config)
+    Params = UnicycleParams
 
     def kernel(self, parallel: bool) -> Any:  # noqa: D102
         return advance_parallel if parallel else advance_serial

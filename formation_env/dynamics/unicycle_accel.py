@@ -10,6 +10,7 @@ the reached speeds). With ``wheel_accel_max = inf`` it is the ``unicycle`` model
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,7 @@ from formation_env.dynamics._common import (
     wheels_of,
 )
 from formation_env.dynamics.base import Dynamics, register_dynamics
+from formation_env.dynamics.params import param
 from formation_env.dynamics.unicycle import (
     P_AXLE,
     P_DT,
@@ -30,17 +32,42 @@ from formation_env.dynamics.unicycle import (
     P_NOISE,
     P_R,
     P_WMAX,
+    UnicycleParams,
     command,
-    unicycle_params,
 )
+from formation_env.dynamics.unicycle import PACKED as UNICYCLE_PACKED
 
-__all__ = ["UnicycleAccel", "DEFAULT_WHEEL_ACCEL_MAX"]
+__all__ = ["UnicycleAccel", "UnicycleAccelParams", "DEFAULT_WHEEL_ACCEL_MAX", "PACKED"]
 
 DEFAULT_WHEEL_ACCEL_MAX = 200.0
 """Default wheel acceleration limit [rad/s^2]: a small robot's motor reaches the
 10.5 rad/s wheel-speed limit from rest in about 0.05 s (five steps)."""
 
-P_ACCEL = 12
+PACKED = UNICYCLE_PACKED + ("wheel_accel_max",)
+"""The kernel's parameter vector: the unicycle's, then the acceleration limit."""
+
+P_ACCEL = PACKED.index("wheel_accel_max")
+
+
+@dataclass(frozen=True)
+class UnicycleAccelParams(UnicycleParams):
+    """Parameters of ``dynamics="unicycle_accel"``.
+
+    The unicycle's, and the wheels' acceleration limit.
+    """
+
+    wheel_accel_max: float = param(
+        DEFAULT_WHEEL_ACCEL_MAX,
+        unit="rad/s^2",
+        high=1e6,
+        inf=True,
+        doc="wheel acceleration limit (inf: none, the unicycle model)",
+    )
+
+    def pack(self, *, dt: float, action_type: str, integrator: str) -> np.ndarray:
+        """The vector of :data:`PACKED`."""
+        head = super().pack(dt=dt, action_type=action_type, integrator=integrator)
+        return np.append(head, self.wheel_accel_max)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -96,11 +123,7 @@ class UnicycleAccel(Dynamics):
     name = "unicycle_accel"
     extra_state = ("right_wheel_speed", "left_wheel_speed")
     config_params = ("wheel_accel_max",)
-
-    def params(self, task: Any, config: Any) -> np.ndarray:  # noqa: D102
-        accel = getattr(config, "wheel_accel_max", None)
-        accel = DEFAULT_WHEEL_ACCEL_MAX if accel is None else float(accel)
-        return np.append(unicycle_params(task, config), accel)
+    Params = UnicycleAccelParams
 
     def kernel(self, parallel: bool) -> Any:  # noqa: D102
         return advance_parallel if parallel else advance_serial
