@@ -142,17 +142,19 @@ class EnvConfig:
     terminate_on_collision: bool = True
     terminate_on_success: bool = False
     render_mode: str | None = None
-    u_max: float = 0.1
-    ell: float = 0.028
-    wheel_radius: float = 0.022
-    axle_length: float = 0.0712
-    wheel_speed_max: float = 10.5
+    # The dynamics models' parameters: their defaults are the models' own
+    # (formation_env.dynamics.params); None keeps unicycle_accel's for the others.
+    u_max: float = UnicycleParams.u_max
+    ell: float = UnicycleParams.ell
+    wheel_radius: float = UnicycleParams.wheel_radius
+    axle_length: float = UnicycleParams.axle_length
+    wheel_speed_max: float = UnicycleParams.wheel_speed_max
     wheel_accel_max: float | None = None
     body_radius: float = 0.0375
     spawn_radius: float | None = None
     position_noise: float = 0.0
     heading_noise: float = 0.0
-    actuation_noise: float = 0.0
+    actuation_noise: float = UnicycleParams.actuation_noise
     command_delay: int = 0
     reward_progress: float = 5.0
     reward_distance: float = 1.0
@@ -174,10 +176,10 @@ _FIELDS = {f.name for f in fields(EnvConfig)}
 _DEFAULT_VALUES = {f.name: f.default for f in fields(EnvConfig)}
 
 MAX_AGENTS = 1000
-"""Largest team. Each robot observes every other one (``obs_dim = 7 n - 2`` floats per
-robot) and the metrics use every pair, so one environment holds ``O(n^2)`` numbers:
-about 28 MB of observations alone at ``n = 1000``, 2.8 GB at ``n = 10000``. Checked
-before anything is allocated."""
+"""Largest team. Each robot observes every other one (``obs_dim`` about ``7 n`` floats
+per robot, ``ObsLayout``) and the metrics use every pair, so one environment holds
+``O(n^2)`` numbers: about 28 MB of observations alone at ``n = 1000``, 2.8 GB at
+``n = 10000``. Checked before anything is allocated."""
 
 MAX_CYCLES = 1_000_000
 """Longest episode [steps] (2.8 h at ``dt = 0.01`` s). Each environment keeps the

@@ -8,9 +8,12 @@ step of every robot of every environment:
 * the integrator, and
 * any state of its own beyond the pose (``extra_state``, e.g. wheel speeds).
 
-Each model lives in its own module with a compiled kernel (numba) and registers
-itself by name; ``dynamics=<name>`` then works in every shell, and
-:func:`dynamics_models` lists the names. See ``docs/extending.md`` for a recipe.
+Each model lives in its own module with a compiled kernel (numba) and a frozen
+:class:`Params` dataclass of its parameters (units and bounds in the fields' metadata,
+checked when built, packed into the vector the kernel reads), and registers itself by
+name; another package's models come from the ``formation_env.dynamics`` entry-point
+group. ``dynamics=<name>`` then works in every shell, and :func:`dynamics_models` lists
+the names. See ``docs/extending.md`` for a recipe.
 """
 
 from __future__ import annotations
@@ -18,10 +21,20 @@ from __future__ import annotations
 # The built-in models register themselves on import.
 from formation_env.dynamics import point, unicycle, unicycle_accel  # noqa: E402,F401,I001
 from formation_env.dynamics.base import (
+    ENTRY_POINT_GROUP,
     Dynamics,
     dynamics_models,
     get_dynamics,
     register_dynamics,
 )
+from formation_env.dynamics.params import Params, param
 
-__all__ = ["Dynamics", "register_dynamics", "dynamics_models", "get_dynamics"]
+__all__ = [
+    "Dynamics",
+    "Params",
+    "param",
+    "register_dynamics",
+    "dynamics_models",
+    "get_dynamics",
+    "ENTRY_POINT_GROUP",
+]
