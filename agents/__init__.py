@@ -29,8 +29,8 @@ _LAZY = {
     "FormationVecEnv": "agents.vec_env",
     "LearnedController": "agents.controller",
     "ModelLoadError": "agents.controller",
-    "TrainConfig": "agents.train",
-    "train": "agents.train",
+    "TrainConfig": "agents.train_config",
+    "train": "agents.trainer",
 }
 
 

@@ -21,6 +21,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from agents.model_file import ModelLoadError, read_metadata
+from agents.train_config import TrainConfig, make_train_config
+from agents.trainer import RunResult, train
+
 __all__ = [
     "Stage",
     "Curriculum",
@@ -37,7 +41,7 @@ class Stage:
 
     Attributes:
         name: short label (part of the run folder).
-        overrides: :class:`agents.train.TrainConfig` fields over the preset of the
+        overrides: :class:`agents.train_config.TrainConfig` fields over the preset of the
             curriculum's ``(scenario, algo)``.
         from_previous: start from the previous stage's selected model.
     """
@@ -181,16 +185,14 @@ def _get(name: str) -> Curriculum:
 
 def _finished(run_dir: Path) -> bool:
     """A stage whose ``model.json`` holds the final evaluation ended."""
-    from agents.model_file import ModelLoadError, read_metadata
-
     try:
         return "evaluation" in read_metadata(run_dir / "model.zip")
     except ModelLoadError:  # missing or torn: the stage runs (or resumes) again
         return False
 
 
-def stage_configs(name: str, **common: Any) -> list[Any]:
-    """The :class:`agents.train.TrainConfig` of every stage, in order.
+def stage_configs(name: str, **common: Any) -> list[TrainConfig]:
+    """The :class:`agents.train_config.TrainConfig` of every stage, in order.
 
     ``init_from`` of a stage that starts from the previous one points at that
     stage's ``model.zip``.
@@ -200,8 +202,6 @@ def stage_configs(name: str, **common: Any) -> list[Any]:
         **common: fields applied to every stage (``out``, ``seed``, ``progress_bar``,
             ``tensorboard``, ``torch_threads``, ``verbose``).
     """
-    from agents.train import make_config
-
     cur = _get(name)
     dirs = stage_dirs(name, common.get("out", "runs"), common.get("seed", 0))
     configs = []
@@ -209,11 +209,11 @@ def stage_configs(name: str, **common: Any) -> list[Any]:
         overrides = dict(stage.overrides) | dict(common) | {"run_name": dirs[i].name}
         if stage.from_previous and i:
             overrides["init_from"] = str(dirs[i - 1] / "model.zip")
-        configs.append(make_config(cur.scenario, cur.algo, **overrides))
+        configs.append(make_train_config(cur.scenario, cur.algo, **overrides))
     return configs
 
 
-def run_curriculum(name: str, **common: Any) -> Any:
+def run_curriculum(name: str, **common: Any) -> RunResult | None:
     """Run (or continue) every stage of a curriculum; returns the last stage's result.
 
     Args:
@@ -221,16 +221,12 @@ def run_curriculum(name: str, **common: Any) -> Any:
         **common: see :func:`stage_configs`.
 
     Returns:
-        The :class:`agents.train.RunResult` of the last stage (``None`` for a stage
+        The :class:`agents.trainer.RunResult` of the last stage (``None`` for a stage
         that had finished before, whose model is in its folder).
     """
-    from agents.train import RunResult, train
-
     result = None
     for cfg in stage_configs(name, **common):
         if _finished(cfg.run_dir):
-            from agents.model_file import read_metadata
-
             meta = read_metadata(cfg.run_dir / "model.zip")
             result = RunResult(cfg.run_dir / "model.zip", meta, None)
             continue

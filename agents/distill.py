@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from agents.train_meta import model_metadata
+
 __all__ = ["DISTILL_SEED_BASE", "STRIDE", "distill", "teacher_file"]
 
 DISTILL_SEED_BASE = 5_000_000
@@ -165,8 +167,8 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
     """Fit ``model``'s policy to the teacher ``cfg.distill_from`` (DAgger rounds).
 
     Args:
-        model: the fresh SB3 PPO model (plain: ``cfg.algo == "ppo"``).
-        cfg: the :class:`agents.train.TrainConfig` (``distill_from``,
+        model: the fresh SB3 PPO model (plain: not ``cfg.residual``).
+        cfg: the :class:`agents.train_config.TrainConfig` (``distill_from``,
             ``distill_rounds``, the scenarios and their teams, the input layout).
 
     Returns:
@@ -182,9 +184,7 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
         if cfg.scenario == MIX
         else [(cfg.scenario, cfg.num_teams)]
     )
-    from agents.train import _metadata
-
-    meta = _metadata(cfg, get_task_of(teams[0][0]), {})
+    meta = model_metadata(cfg, get_task_of(teams[0][0]), {})
     policy = model.policy
     policy.set_training_mode(True)
     inputs = np.empty((0, policy.observation_space.shape[0]), np.float32)

@@ -15,37 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from formation_env import rollout
 from formation_env.policy import BatchController
+from formation_env.rollout import run_episodes
 from formation_env.schema import EPISODE_FIELDS
 
 __all__ = ["evaluate", "run_episodes", "summarise"]
-
-
-def run_episodes(
-    controller: BatchController | Callable[[Any], BatchController],
-    episodes: int,
-    seed: int,
-    chunk: int = 200,
-    **env_kwargs: Any,
-) -> dict[str, np.ndarray]:
-    """Run ``episodes`` seeded episodes to their end; return per-episode metrics.
-
-    The episode loop is :func:`formation_env.rollout.run_episodes`, the one the
-    benchmark runs too.
-
-    Args:
-        controller: a controller, or a factory ``f(env) -> controller``.
-        episodes: number of episodes.
-        seed: episode ``k`` is seeded ``seed + k``.
-        chunk: episodes stepped together (memory bound).
-        **env_kwargs: environment keyword arguments (e.g. ``scenario``).
-
-    Returns:
-        Arrays ``(episodes,)`` per metric of ``infos["formation_episode"]``.
-    """
-    return rollout.run_episodes(controller, episodes, seed, chunk, **env_kwargs)
-
 
 _SUMMARY = (
     "success", "collision", "violation", "trapped", "min_distance_ratio",
@@ -81,7 +55,20 @@ def evaluate(
     seed: int = 0,
     **env_kwargs: Any,
 ) -> dict[str, Any]:
-    """Summary of :func:`run_episodes` (see :func:`summarise`), plus the seed range."""
-    summary = summarise(run_episodes(controller, episodes, seed, **env_kwargs))
+    """Benchmark-style summary of seeded episodes, plus the seed range.
+
+    The episodes are :func:`formation_env.rollout.run_episodes`' (the benchmark's
+    episode loop, re-exported here as ``run_episodes``), 200 stepped together.
+
+    Args:
+        controller: a controller, or a factory ``f(env) -> controller``.
+        episodes: number of episodes.
+        seed: episode ``k`` is seeded ``seed + k``.
+        **env_kwargs: environment keyword arguments (e.g. ``scenario``).
+
+    Returns:
+        :func:`summarise` of the episodes, and ``seeds`` (first and last).
+    """
+    summary = summarise(run_episodes(controller, episodes, seed, 200, **env_kwargs))
     summary["seeds"] = [seed, seed + episodes - 1]
     return summary

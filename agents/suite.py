@@ -24,7 +24,9 @@ __all__ = [
     "parse_scenarios",
     "make_env",
     "evaluate_suite",
+    "evaluate_config",
     "scenario_task",
+    "training_env",
 ]
 
 MIX = "mix"
@@ -88,7 +90,7 @@ def make_env(cfg: Any, base_factory: Callable[[Any], Any] | None) -> Any:
     """The mixed training env of a ``mix`` run.
 
     Args:
-        cfg: the :class:`agents.train.TrainConfig`.
+        cfg: the :class:`agents.train_config.TrainConfig`.
         base_factory: ``f(task) -> base controller`` for residual PPO, else ``None``.
 
     Returns:
@@ -155,3 +157,53 @@ def evaluate_suite(
         summary.pop("seeds", None)
         per[name] = summary
     return _aggregate(per, seed)
+
+
+def training_env(cfg: Any) -> tuple[Any, Any]:
+    """The training env of a run and the residual's base controller (or ``None``).
+
+    Args:
+        cfg: the :class:`agents.train_config.TrainConfig`: one scenario's
+            :class:`~agents.vec_env.FormationVecEnv` of ``num_teams`` teams with the
+            training ``env_kwargs``, or the mixed env of a ``mix`` run; a residual
+            ``algo`` adds the ``vector_field`` base of the first scenario.
+
+    Returns:
+        ``(env, base)``.
+    """
+    from agents.residual import make_base
+    from agents.vec_env import FormationVecEnv
+
+    if cfg.scenario == MIX:
+        env = make_env(cfg, make_base if cfg.residual else None)
+        return env, env.parts[0].base
+    base = make_base(scenario_task(cfg.scenario)) if cfg.residual else None
+    env = FormationVecEnv(
+        cfg.num_teams,
+        base=base,
+        residual_scale=cfg.residual_scale,
+        k_neighbours=cfg.k_neighbours,
+        obstacle_slots=cfg.obstacle_slots,
+        scenario=cfg.scenario,
+        **cfg.env_kwargs,
+    )
+    return env, base
+
+
+def evaluate_config(
+    cfg: Any, factory: Callable[[Any], Any], episodes: int, seed: int
+) -> dict[str, Any]:
+    """Evaluate ``factory(env) -> controller`` on the run's scenario(s).
+
+    Args:
+        cfg: the :class:`agents.train_config.TrainConfig` (its ``scenario``, or the
+            scenarios of ``mix``); the scenarios' default env settings are used.
+        factory: ``f(env) -> controller``.
+        episodes: episodes (per scenario).
+        seed: episode ``k`` is seeded ``seed + k``.
+    """
+    from agents.evaluation import evaluate
+
+    if cfg.scenario == MIX:
+        return evaluate_suite(cfg.scenario_names, factory, episodes, seed)
+    return evaluate(factory, episodes, seed, scenario=cfg.scenario)
