@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from formation_env._files import sha256_file
 from formation_env.bench.storage import atomic_writer
 
 __all__ = [
@@ -59,15 +60,6 @@ STATE_FORMAT = 2
 def sha256_bytes(data: bytes) -> str:
     """Hex SHA-256 of ``data``."""
     return hashlib.sha256(data).hexdigest()
-
-
-def sha256_file(path: str | os.PathLike) -> str:
-    """Hex SHA-256 of a file, read in 1 MiB blocks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def atomic_write(path: str | os.PathLike, data: bytes | str) -> Path:

@@ -23,9 +23,11 @@ from formation_env.bench import (
     without_timing,
 )
 from formation_env.bench import benchmark as bench_module
+from formation_env.bench import plan as plan_module
 from formation_env.bench.aggregate import summary_row
 from formation_env.bench.cli import main
 from formation_env.metrics import episode_metrics
+from formation_env.policy import resolve
 
 TESTS = Path(__file__).resolve().parent
 P = ControllerSpec("p", "bench_helpers:Proportional")
@@ -378,7 +380,7 @@ def test_unloadable_entry_point_is_skipped_with_a_note(tmp_path, monkeypatch):
         "ghost", "no_such_package.presets:ghost", "formation_env.controllers"
     )
     installed = {"ghost": ghost}
-    monkeypatch.setattr(bench_module, "available_controllers", lambda: installed)
+    monkeypatch.setattr(plan_module, "available_controllers", lambda: installed)
     config = small_config(controllers=(P, ControllerSpec("ghost", "ghost")))
     result = run(config, tmp_path, plots=True)
     rows = [r for r in result.summary["rows"] if r["controller"] == "ghost"]
@@ -491,7 +493,7 @@ def test_installed_baselines_run_when_present(tmp_path):
     ]
     try:
         for name in names:
-            bench_module.check_target(name)
+            resolve(name, load=False)
     except Exception as error:  # noqa: BLE001
         pytest.skip(f"baselines not installed: {error}")
     if not names:

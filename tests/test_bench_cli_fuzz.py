@@ -18,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from formation_env.bench import benchmark
+from formation_env.bench import run
 from formation_env.bench.cli import main
 
 NUMBERS = ["1", "0", "-1", "2", "1e300", "-1e300", "NaN", "Infinity", "1e12", "10000"]
@@ -98,7 +98,7 @@ FLAGS = st.one_of(
 
 @pytest.fixture
 def no_stepping(monkeypatch):
-    monkeypatch.setattr(benchmark, "_execute", lambda *args: None)
+    monkeypatch.setattr(run, "_execute", lambda *args: None)
 
 
 @settings(

@@ -9,14 +9,14 @@ import pytest
 
 pytest.importorskip("baselines")
 
-from formation_env.bench import benchmark  # noqa: E402
+from formation_env.bench import plan, writer  # noqa: E402
 from formation_env.bench.aggregate import speed_table  # noqa: E402
 from formation_env.bench.cli import main  # noqa: E402
 
 
 def test_progress_lines_count_work_and_reach_the_end(capsys, monkeypatch):
-    monkeypatch.setattr(benchmark._ProgressLines, "interval", 0.0)
-    lines = benchmark._ProgressLines(1000)
+    monkeypatch.setattr(writer.ProgressLines, "interval", 0.0)
+    lines = writer.ProgressLines(1000)
     lines.update(250)
     lines.update(750)
     err = capsys.readouterr().err.splitlines()
@@ -25,7 +25,7 @@ def test_progress_lines_count_work_and_reach_the_end(capsys, monkeypatch):
 
 
 def test_a_log_gets_progress_lines_and_the_final_line_counts_the_folder(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(benchmark._ProgressLines, "interval", 0.0)
+    monkeypatch.setattr(writer.ProgressLines, "interval", 0.0)
     out = tmp_path / "r"
     args = ["--controllers", "vector_field", "khatib", "--scenarios", "pair", "triangle",
             "--episodes", "3", "--env", "max_cycles=60", "--out", str(out), "--workers", "1",
@@ -45,5 +45,5 @@ def test_a_log_gets_progress_lines_and_the_final_line_counts_the_folder(tmp_path
 
 
 def test_heavy_and_light_chunks_alternate():
-    order = benchmark.interleave([2, 30, 3, 10, 5], weight=float)
+    order = plan.interleave([2, 30, 3, 10, 5], weight=float)
     assert order == [30, 2, 10, 3, 5]

@@ -24,7 +24,7 @@ from formation_env.bench import (
     BenchConfig,
     ControllerSpec,
     FolderLocked,
-    Layout,
+    ResultsLayout,
     read_episodes,
     row_keys,
     run_benchmark,
@@ -146,7 +146,7 @@ def test_resume_into_an_empty_or_missing_folder_runs_everything(tmp_path):
 # ------------------------------------------------------------- the folder (3, 6, 10)
 def test_a_second_run_into_a_held_folder_is_refused(tmp_path, capsys):
     run(config(), tmp_path)
-    with hold_folder(Layout(tmp_path)):
+    with hold_folder(ResultsLayout(tmp_path)):
         with pytest.raises(FolderLocked, match="another formation-bench run"):
             run(config(), tmp_path, resume=True)
         status = main(
@@ -295,9 +295,9 @@ def test_atomic_write_leaves_the_old_file_when_interrupted(tmp_path, monkeypatch
 
 
 def test_a_full_disk_mid_run_keeps_what_was_written(tmp_path, monkeypatch, capsys):
-    from formation_env.bench import benchmark
+    from formation_env.bench import writer
 
-    real = benchmark._Writer._episode
+    real = writer.EpisodeWriter._episode
     calls = []
 
     def fail_after_three(self, record):
@@ -306,14 +306,14 @@ def test_a_full_disk_mid_run_keeps_what_was_written(tmp_path, monkeypatch, capsy
             raise OSError(28, "No space left on device")
         real(self, record)
 
-    monkeypatch.setattr(benchmark._Writer, "_episode", fail_after_three)
+    monkeypatch.setattr(writer.EpisodeWriter, "_episode", fail_after_three)
     out = tmp_path / "o"
     argv = ["--controllers", "p=bench_helpers:Proportional", "--scenarios", "triangle", "--episodes", "6", "--batch-size", "2", "--env", "max_cycles=100", "--workers", "1", "--no-plots", "--out", str(out)]  # fmt: skip
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "No space left" in err and "--resume" in err and "Traceback" not in err
     assert len(read_episodes(out / "episodes.jsonl")) == 3
-    monkeypatch.setattr(benchmark._Writer, "_episode", real)
+    monkeypatch.setattr(writer.EpisodeWriter, "_episode", real)
     assert main(argv + ["--resume"]) == 0
     assert len(read_episodes(out / "episodes.jsonl")) == 6
 

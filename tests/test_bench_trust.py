@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 from formation_env.bench import (
     BenchConfig,
     ControllerSpec,
-    Layout,
+    ResultsLayout,
     read_episodes,
     run_benchmark,
     without_timing,
@@ -107,7 +107,7 @@ def test_overwrite_removes_only_the_files_of_the_layout(tmp_path):
     }
     for path, data in mine.items():
         path.write_bytes(data)
-    ours = Layout(out).result_files()
+    ours = ResultsLayout(out).result_files()
     assert out / "episodes.jsonl" in ours and any(p.suffix == ".npz" for p in ours)
     assert main(cli(out, "--overwrite")) == 0
     assert all(path.read_bytes() == data for path, data in mine.items())
@@ -307,7 +307,7 @@ def readable(path: Path) -> bool:
 def test_a_torn_trace_is_simulated_again_on_resume(tmp_path):
     out = tmp_path / "res"
     run(config(trace_episodes=2), out)
-    layout = Layout(out)
+    layout = ResultsLayout(out)
     torn, damaged = layout.trace("p", "pair", 0), layout.trace("p", "pair", 1)
     good = torn.read_bytes()
     with np.load(torn) as data:

@@ -336,15 +336,12 @@ def test_distill_from_takes_a_model_path_without_its_suffix(tmp_path):
 
 # ----------------------------------------------- 11. one lookup for the benchmark
 def test_the_benchmark_accepts_shield_of_any_installed_controller():
-    from formation_env.bench.benchmark import check_target
-
     for name in ("shield:khatib", "shield:vector_field", "shield:cbf"):
-        check_target(name)
         assert resolve(name, load=False) is None
     with pytest.raises(ValueError, match="cannot import 'shielf'"):
-        check_target("shielf:khatib")
+        resolve("shielf:khatib", load=False)
     with pytest.raises(ValueError, match="names nothing after the colon"):
-        check_target("shield:")
+        resolve("shield:", load=False)
 
 
 # ------------------------------------------------------------- property: any JSON

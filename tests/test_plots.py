@@ -14,7 +14,7 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from formation_env.bench.aggregate import summary_row, terminal_table  # noqa: E402
-from formation_env.bench.layout import Layout  # noqa: E402
+from formation_env.bench.layout import ResultsLayout  # noqa: E402
 from formation_env.bench.plots import (  # noqa: E402
     MAX_DISTINCT,
     build_figures,
@@ -70,7 +70,7 @@ def _record(label: str, scenario: str, episode: int, rng) -> dict:
     }
 
 
-def _trace(layout: Layout, label: str, scenario: str, episode: int, rng) -> None:
+def _trace(layout: ResultsLayout, label: str, scenario: str, episode: int, rng) -> None:
     n = get_scenario(scenario).n_agents
     d = 0.2
     start = rng.uniform(-1, 1, (n, 2))
@@ -93,7 +93,7 @@ def _trace(layout: Layout, label: str, scenario: str, episode: int, rng) -> None
 def run(tmp_path_factory):
     """A full-size synthetic run: (summary, records, out)."""
     out = tmp_path_factory.mktemp("run")
-    layout = Layout(out)
+    layout = ResultsLayout(out)
     rng = np.random.default_rng(0)
     rows, records = [], []
     for scenario in CANONICAL:

@@ -17,7 +17,7 @@ import pytest
 from scipy import stats
 
 from formation_env.bench import report
-from formation_env.bench.layout import Layout
+from formation_env.bench.layout import ResultsLayout
 
 rliable_metrics = pytest.importorskip("rliable.metrics")
 rly = pytest.importorskip("rliable.library")
@@ -176,9 +176,9 @@ def test_the_performance_profile_is_written(run):
         matrix = _success_matrix(run, controller)
         expected = [float(np.mean(matrix > tau)) for tau in report.PROFILE_TAUS]
         assert profile["profiles"][controller] == pytest.approx(expected)
-    assert path in Layout(run).result_files()
+    assert path in ResultsLayout(run).result_files()
     for name in ("marl_eval.json", "aggregate.json", "aggregate.md"):
-        assert run / name in Layout(run).result_files()
+        assert run / name in ResultsLayout(run).result_files()
 
 
 def test_same_inputs_give_identical_files(run):

@@ -33,15 +33,11 @@ from formation_env.bench.aggregate import (
     row_keys,
     without_timing,
 )
-from formation_env.bench.benchmark import (
-    BenchResult,
-    default_controllers,
-    read_episodes,
-    run_benchmark,
-)
 from formation_env.bench.config import BenchConfig, ControllerSpec
-from formation_env.bench.layout import Layout
-from formation_env.bench.storage import FolderLocked
+from formation_env.bench.layout import ResultsLayout
+from formation_env.bench.plan import default_controllers
+from formation_env.bench.run import BenchResult, run_benchmark
+from formation_env.bench.storage import FolderLocked, read_episodes
 
 __all__ = [
     "BenchConfig",
@@ -55,7 +51,7 @@ __all__ = [
     "ROW_KEYS",  # noqa: F822 - module __getattr__, follows the metric registry
     "TIMING_KEYS",
     "row_keys",
-    "Layout",
+    "ResultsLayout",
     "FolderLocked",
 ]
 

@@ -448,9 +448,10 @@ def speed_table(
     names += [c for c in totals if c not in names]
     for name in names:
         count, wall, steps = totals[name]
-        per = (lambda x: x / wall) if wall > 0 else (lambda x: float("nan"))
+        # No stepping time (every episode of a resumed folder timed 0): no rate.
+        rate = (count / wall, steps / wall) if wall > 0 else (math.nan, math.nan)
         lines.append(
-            f"{name[:24]:24s} {count:8d} {wall:12.1f} {per(count):10.2f} "
-            f"{per(steps):14.3g}"
+            f"{name[:24]:24s} {count:8d} {wall:12.1f} {rate[0]:10.2f} "
+            f"{rate[1]:14.3g}"
         )
     return "\n".join(lines)

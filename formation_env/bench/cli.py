@@ -3,6 +3,8 @@
 Examples::
 
     formation-bench                                   # the standard suite
+    formation-bench run --quick                       # the same as --quick
+    formation-bench list                              # the same as --list
     formation-bench --quick                           # a smoke run, seconds
     formation-bench --controllers vector_field khatib --scenarios saddle_trap
     formation-bench --controllers vf3=vector_field vector_field --param vf3.epsilon=3
@@ -10,7 +12,7 @@ Examples::
     formation-bench --resume                          # finish an interrupted run
     formation-bench --overwrite                       # replace the results in --out
     formation-bench --backend ray --address auto      # on a Ray cluster
-    formation-bench --render --controllers vector_field --scenarios paper_exp2
+    formation-bench render --controllers vector_field --scenarios paper_exp2
 """
 
 from __future__ import annotations
@@ -59,23 +61,78 @@ def _names(values: Sequence[str] | None, option: str) -> list[str] | None:
     return names
 
 
+COMMANDS = ("run", "list", "render")
+"""The subcommands; with none, ``run`` (``--list`` and ``--render`` are aliases)."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``formation-bench``."""
+    """The argument parser of ``formation-bench``: ``run``, ``list`` and ``render``.
+
+    Without a subcommand the options of ``run`` apply (``formation-bench`` alone
+    runs the standard suite), and ``--list`` and ``--render`` stand for the
+    ``list`` and ``render`` subcommands: every command line of the single-command
+    ``formation-bench`` means what it meant.
+    """
     parser = argparse.ArgumentParser(
         prog="formation-bench",
         description=(
             "Run formation controllers on the same seeded scenarios and report the "
             "env's episode metrics: episodes.jsonl, summary.json, summary.md and "
             "plots in --out. With no arguments: the standard suite (every installed "
-            f"controller, every canonical scenario, {STANDARD_EPISODES} episodes each)."
+            f"controller, every canonical scenario, {STANDARD_EPISODES} episodes each). "
+            "The options below are run's; `formation-bench COMMAND --help` lists a "
+            "command's own."
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=__doc__.split("Examples::", 1)[1],
     )
-    _what_arguments(parser.add_argument_group("what to run"))
-    _how_arguments(parser.add_argument_group("how to run"))
-    _video_arguments(parser.add_argument_group("video (--render)"))
+    _subcommands(parser)
+    _what_arguments(parser.add_argument_group("what to run (no command, or run)"))
+    how = parser.add_argument_group("how to run")
+    _how_arguments(how)
+    how.add_argument(
+        "--list", action="store_true", help="the same as the list command"
+    )
+    video = parser.add_argument_group("video (--render)")
+    video.add_argument(
+        "--render", action="store_true", help="the same as the render command"
+    )
+    _video_arguments(video)
     return parser
+
+
+def _subcommands(parser: argparse.ArgumentParser) -> None:
+    """``run``, ``list``, ``render``: each with only its own options.
+
+    Their options default to "not given" (``SUPPRESS``), so the top-level parser's
+    defaults stand and an option given before the subcommand is kept.
+    """
+    commands = parser.add_subparsers(
+        dest="command",
+        metavar="{run,list,render}",
+        title="commands (default: run)",
+    )
+    quiet = {"argument_default": argparse.SUPPRESS}
+    run = commands.add_parser(
+        "run", help="run the benchmark (what formation-bench alone does)", **quiet
+    )
+    _what_arguments(run.add_argument_group("what to run"))
+    _how_arguments(run.add_argument_group("how to run"))
+    commands.add_parser("list", help="list controllers and scenarios, then exit")
+    render = commands.add_parser(
+        "render",
+        help="write a video of the first --controllers on the first --scenarios at "
+        "--seed instead of benchmarking",
+        **quiet,
+    )
+    _what_arguments(render.add_argument_group("what to show"))
+    render.add_argument("--out", help="output folder (default bench-results/)")
+    _video_arguments(render.add_argument_group("video"))
+
+
+def _default(group: argparse._ArgumentGroup, value: object) -> object:
+    # A subcommand's option that was not given leaves the top-level default alone.
+    return group.argument_default if group.argument_default else value
 
 
 def _what_arguments(what: argparse._ArgumentGroup) -> None:
@@ -101,20 +158,20 @@ def _what_arguments(what: argparse._ArgumentGroup) -> None:
     what.add_argument(
         "--seed",
         type=int,
-        default=0,
+        default=_default(what, 0),
         help="base seed: episode e starts from seed + e (default 0)",
     )
     what.add_argument(
         "--param",
         action="append",
-        default=[],
+        default=_default(what, []),
         metavar="LABEL.KEY=VALUE",
         help="controller parameter override, e.g. vector_field.epsilon=3 (repeatable)",
     )
     what.add_argument(
         "--env",
         action="append",
-        default=[],
+        default=_default(what, []),
         metavar="KEY=VALUE",
         help="environment keyword argument for every run, e.g. position_noise=0.001",
     )
@@ -136,7 +193,7 @@ def _what_arguments(what: argparse._ArgumentGroup) -> None:
 def _how_arguments(how: argparse._ArgumentGroup) -> None:
     how.add_argument(
         "--out",
-        default="bench-results",
+        default=_default(how, "bench-results"),
         help=f"output folder (default bench-results/); a missing or empty one is "
         f"created and marked as a results folder (a {MARKER} file)",
     )
@@ -171,7 +228,7 @@ def _how_arguments(how: argparse._ArgumentGroup) -> None:
     how.add_argument(
         "--backend",
         choices=("local", "ray"),
-        default="local",
+        default=_default(how, "local"),
         help="local processes, or Ray tasks (pip install 'formation-env[ray]')",
     )
     how.add_argument(
@@ -179,18 +236,9 @@ def _how_arguments(how: argparse._ArgumentGroup) -> None:
     )
     how.add_argument("--no-plots", action="store_true", help="skip the figures")
     how.add_argument("--no-progress", action="store_true", help="no progress bar")
-    how.add_argument(
-        "--list", action="store_true", help="list controllers and scenarios, then exit"
-    )
 
 
 def _video_arguments(video: argparse._ArgumentGroup) -> None:
-    video.add_argument(
-        "--render",
-        action="store_true",
-        help="write a video of the first --controllers on the first --scenarios at "
-        "--seed instead of benchmarking",
-    )
     video.add_argument(
         "--video",
         metavar="PATH",
@@ -208,19 +256,16 @@ def _video_arguments(video: argparse._ArgumentGroup) -> None:
 
 
 def _list() -> int:
-    from formation_env.bench.benchmark import (
-        ControllerUnavailable,
-        check_target,
-        default_controllers,
-    )
+    from formation_env.bench.plan import default_controllers
+    from formation_env.policy import EntryPointError, resolve
     from formation_env.scenarios import CANONICAL, SCENARIOS
 
     print("controllers:")
     for name in default_controllers():
         try:
-            check_target(name)
+            resolve(name, load=False)
             note = ""
-        except ControllerUnavailable as error:
+        except EntryPointError as error:
             note = f"  (not available: {error})"
         print(f"  {name}{note}")
     print("scenarios:")
@@ -268,11 +313,8 @@ def _config(args: argparse.Namespace) -> BenchConfig:
     Raises:
         ValueError: any bad option, naming it and the fix.
     """
-    from formation_env.bench.benchmark import (
-        ControllerUnavailable,
-        check_target,
-        default_controllers,
-    )
+    from formation_env.bench.plan import default_controllers
+    from formation_env.policy import EntryPointError, resolve
 
     _check_options(args)
     names = _names(args.controllers, "--controllers") or default_controllers()
@@ -299,8 +341,8 @@ def _config(args: argparse.Namespace) -> BenchConfig:
     config = BenchConfig(**kwargs).with_params(overrides)
     for spec in config.controllers:
         try:
-            check_target(spec.target)
-        except ControllerUnavailable:
+            resolve(spec.target, load=False)
+        except EntryPointError:
             pass  # reported in its rows; the other controllers still run
     return config
 
@@ -330,7 +372,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.list:
+    command = _command(args, parser)
+    if command == "list":
         try:
             return _list()
         except BrokenPipeError:
@@ -341,18 +384,39 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = _config(args)
     except ValueError as error:
         parser.error(str(error))
-    if args.render:
+    if command == "render":
         return _render(args, config)
-    command = shlex.join(["formation-bench", *(sys.argv[1:] if argv is None else argv)])
-    return _run(args, config, command)
+    line = shlex.join(["formation-bench", *(sys.argv[1:] if argv is None else argv)])
+    return _run(args, config, line)
+
+
+def _command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> str:
+    """The subcommand to run: the one named, else ``--list``, ``--render`` or run.
+
+    The flags are the subcommands' old spellings: ``--list`` wins over ``--render``
+    as it always did; a flag beside another subcommand is refused (exit 2).
+    """
+    flags = [name for name in ("list", "render") if getattr(args, name)]
+    if args.command is None:
+        command = flags[0] if flags else "run"
+    elif flags and flags != [args.command]:
+        parser.error(
+            f"--{flags[0]} with the {args.command} command; give one of them, e.g. "
+            f"formation-bench {flags[0]}"
+        )
+    else:
+        command = args.command
+    # The render command is --render: its options are checked the same way.
+    args.render = command == "render"
+    return command
 
 
 def _run(args: argparse.Namespace, config: BenchConfig, command: str) -> int:
-    from formation_env.bench.benchmark import run_benchmark
-    from formation_env.bench.layout import Layout
+    from formation_env.bench.layout import ResultsLayout
+    from formation_env.bench.run import run_benchmark
     from formation_env.bench.storage import FolderLocked
 
-    layout = Layout(Path(args.out))
+    layout = ResultsLayout(Path(args.out))
     try:
         result = run_benchmark(
             config,
@@ -411,12 +475,12 @@ def _report(result) -> int:
 
 
 def _render(args: argparse.Namespace, config: BenchConfig) -> int:
-    from formation_env.bench.layout import Layout
+    from formation_env.bench.layout import ResultsLayout
     from formation_env.bench.video import render_episode
 
     spec = config.controllers[0]
     scenario = config.scenarios[0] if args.scenarios or args.quick else "paper_exp2"
-    layout = Layout(Path(args.out))
+    layout = ResultsLayout(Path(args.out))
     path = (
         Path(args.video)
         if args.video

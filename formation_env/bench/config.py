@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
+from formation_env._files import check_json
 from formation_env.bench.layout import label_problem
 from formation_env.scenarios import STANDARD_SUITE, get_scenario
 
@@ -160,31 +160,6 @@ def fixed_start(scenario: str, env_kwargs: Mapping[str, Any]) -> bool:
     return spec.start == "fixed" and not noisy
 
 
-def _check_json(what: str, value: Any) -> None:
-    """Refuse what ``config.json`` could not hold exactly (NaN, inf, objects)."""
-
-    def bad(x: Any) -> Any:
-        if isinstance(x, float) and not math.isfinite(x):
-            return x
-        if isinstance(x, dict):
-            return next((b for v in x.values() if (b := bad(v)) is not None), None)
-        if isinstance(x, (list, tuple)):
-            return next((b for v in x if (b := bad(v)) is not None), None)
-        return None
-
-    culprit = bad(value)
-    if culprit is not None:
-        raise ValueError(
-            f"{what} hold {culprit!r}; give finite numbers (JSON has no NaN or inf)"
-        )
-    try:
-        json.dumps(value, allow_nan=False)
-    except (TypeError, ValueError) as error:
-        raise ValueError(
-            f"{what} must be JSON values, got {value!r} ({error})"
-        ) from None
-
-
 @dataclass(frozen=True)
 class BenchConfig:
     """Everything that decides a benchmark run's results.
@@ -252,9 +227,9 @@ class BenchConfig:
             )
         if "scenario" in self.env:
             raise ValueError("pick scenarios with --scenarios, not --env scenario=...")
-        _check_json("env keyword arguments", self.env)
+        check_json("env keyword arguments", self.env)
         for spec in self.controllers:
-            _check_json(f"parameters of {spec.label!r}", spec.params)
+            check_json(f"parameters of {spec.label!r}", spec.params)
 
     def episodes_for(self, scenario: str) -> int:
         """Episodes of one scenario: ``episodes``, or 1 for a fixed start."""

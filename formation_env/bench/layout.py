@@ -28,7 +28,7 @@ Every file but the two appended ``.jsonl`` logs is written whole to a temporary 
 and moved into place (``os.replace``), so a reader or a kill never sees half a file.
 
 The benchmark deletes or replaces only these files (and their temporaries), and only
-in a folder that carries the marker: a folder is judged by :meth:`Layout.kind` before
+in a folder that carries the marker: a folder is judged by :meth:`ResultsLayout.kind` before
 anything in it changes.
 """
 
@@ -62,7 +62,8 @@ __all__ = [
     "FIGURE_STEMS",
     "TRACE_KEYS",
     "MAX_LABEL_BYTES",
-    "Layout",
+    "ResultsLayout",
+    "trace_path",
     "safe_name",
     "label_problem",
 ]
@@ -155,7 +156,7 @@ def label_problem(label: Any) -> str | None:
 
 
 @dataclass(frozen=True)
-class Layout:
+class ResultsLayout:
     """Paths of one results folder.
 
     Attributes:
@@ -354,3 +355,15 @@ class Layout:
         if not self.root.is_dir():
             return []
         return sorted(p for p in self.root.iterdir() if p.name not in (LOCK, MARKER))
+
+
+def trace_path(out: Path | str, label: str, scenario: str, episode: int) -> Path:
+    """Where the trajectory of one traced episode is stored (see ``ResultsLayout.trace``).
+
+    Args:
+        out: the results folder.
+        label: the controller's label.
+        scenario: the scenario's name.
+        episode: the episode's index.
+    """
+    return ResultsLayout(Path(out)).trace(label, scenario, episode)

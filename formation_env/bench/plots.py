@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.bench.layout import Layout
+from formation_env.bench.layout import ResultsLayout
 from formation_env.bench.storage import atomic_writer
 
 __all__ = [
@@ -441,7 +441,7 @@ def _time_to_formation_page(records, controllers, scenarios, styles) -> Any:
     return fig
 
 
-def _traces(layout: Layout, controllers, scenarios) -> tuple[dict, list[int]]:
+def _traces(layout: ResultsLayout, controllers, scenarios) -> tuple[dict, list[int]]:
     episodes = sorted({layout.trace_episode(p) for p in layout.traces.glob("*.npz")})
     traces: dict[tuple[str, str, int], dict[str, np.ndarray]] = {}
     for label in controllers:
@@ -475,7 +475,7 @@ def build_figures(
         ``{path: matplotlib Figure}``, paths inside ``out/plots``, in writing order.
     """
     matplotlib = _matplotlib()
-    layout = Layout(Path(out))
+    layout = ResultsLayout(Path(out))
     rows = summary["rows"]
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
     scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
@@ -541,7 +541,7 @@ def write_plots(
         removed, so the folder shows one figure set).
     """
     matplotlib = _matplotlib()
-    layout = Layout(Path(out))
+    layout = ResultsLayout(Path(out))
     (layout.plots / "trajectories").mkdir(parents=True, exist_ok=True)
     with matplotlib.rc_context(_FONT):
         figures = build_figures(summary, records, out)

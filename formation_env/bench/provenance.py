@@ -7,7 +7,6 @@ costs no torch import.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import platform
 import subprocess
@@ -15,6 +14,8 @@ from collections.abc import Iterable
 from importlib import metadata
 from pathlib import Path
 from typing import Any
+
+from formation_env._files import sha256_file
 
 __all__ = ["provenance", "package_versions", "git_commit", "sha256_file", "machine"]
 
@@ -72,15 +73,6 @@ def git_commit(where: Path | str | None = None) -> dict[str, Any] | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return {"commit": commit, "dirty": dirty}
-
-
-def sha256_file(path: Path | str) -> str:
-    """SHA-256 of a file's bytes, as hex."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def machine() -> dict[str, Any]:

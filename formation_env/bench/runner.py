@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from formation_env._files import json_safe
 from formation_env.metrics import episode_metrics
 
 __all__ = ["Chunk", "run_chunk", "Message", "TRACE_SAMPLES", "episode_record"]
@@ -78,17 +79,6 @@ class Chunk:
         return (self.label, self.scenario)
 
 
-def _json_number(value: Any) -> Any:
-    if value is None:
-        return None
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
 def episode_record(
     chunk: Chunk, b: int, metrics: dict[str, Any], n_agents: int, wall_s: float
 ) -> dict[str, Any]:
@@ -118,7 +108,7 @@ def episode_record(
     }
     for metric in episode_metrics():
         value = metrics.get(metric.name)
-        record[metric.name] = None if value is None else _json_number(value)
+        record[metric.name] = json_safe(value)
     record["wall_s"] = wall_s
     return record
 

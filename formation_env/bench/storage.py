@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from formation_env.bench.layout import Layout
+from formation_env.bench.layout import ResultsLayout
 
 __all__ = [
     "FolderLocked",
@@ -205,7 +205,7 @@ def _repair(path: Path, log: EpisodeLog, warn: Callable[[str], None] | None) -> 
     The lines cut out are appended verbatim to ``episodes.rejected.jsonl`` first, so
     that nothing read from the disk is lost.
     """
-    layout = Layout(path.parent)
+    layout = ResultsLayout(path.parent)
     cut = [line for _, line in log.bad + log.duplicates]
     if cut:
         with open(layout.rejected, "ab") as handle:
@@ -251,10 +251,10 @@ def read_episodes(
     return log.records
 
 
-def mark_folder(layout: Layout) -> None:
+def mark_folder(layout: ResultsLayout) -> None:
     """Create the results folder if missing and write its marker if absent.
 
-    Call it only on a folder judged missing or empty (:meth:`Layout.kind`).
+    Call it only on a folder judged missing or empty (:meth:`ResultsLayout.kind`).
     """
     layout.root.mkdir(parents=True, exist_ok=True)
     if not layout.marker.exists():
@@ -262,7 +262,7 @@ def mark_folder(layout: Layout) -> None:
 
 
 @contextlib.contextmanager
-def hold_folder(layout: Layout) -> Iterator[None]:
+def hold_folder(layout: ResultsLayout) -> Iterator[None]:
     """Hold the results folder's lock for the block (the folder must exist).
 
     The lock is an OS file lock (``filelock``): it is released when the block ends
