@@ -18,7 +18,12 @@ One step, for all environments at once:
    errors and collisions (docs/environment.md, "Metrics"), rewards, terminations,
    episode accumulators and the observation write;
 4. the task's hooks and the registry's user metrics, if any (numpy);
-5. finished environments reset themselves (``autoreset``).
+5. finished environments reset as the autoreset mode says
+   (:class:`formation_env.autoreset.Autoreset`).
+
+The resets live in :mod:`formation_env.core_reset`, the guarded path of user code in
+:mod:`formation_env.core_guard` and the step's arrays in
+:mod:`formation_env.core_result`.
 """
 
 from __future__ import annotations
@@ -31,36 +36,23 @@ from typing import Any
 
 import numba
 import numpy as np
-from gymnasium import logger
 from gymnasium.utils import seeding
 
 import formation_env._threads as _threads
 import formation_env.kernel as kernel
 from formation_env.actions import to_continuous
-from formation_env.config import (
-    EnvConfig,
-    build_task,
-    check_actions,
-    check_initial_state,
-    make_config,
-    validate_seed,
-)
+from formation_env.autoreset import Autoreset, AutoresetMode, core_final
+from formation_env.config import EnvConfig, build_task, check_actions, make_config
+from formation_env.core_guard import GuardMixin, NonFiniteStateError, builtin_hooks
+from formation_env.core_reset import START_ROOM_DRAWS, START_ROOM_MIN, ResetMixin
+from formation_env.core_result import StepResult
 from formation_env.dynamics import get_dynamics
+from formation_env.dynamics._common import R_ALPHA, R_APPLIED, R_COS, R_SIZE, R_U
 from formation_env.dynamics.base import is_builtin
-from formation_env.dynamics._common import R_ALPHA, R_APPLIED, R_COS, R_SIN, R_SIZE, R_U
 from formation_env.episode import EpisodeStats
-from formation_env.hooks import CompositeHooks, StepView, overrides, task_hooks
+from formation_env.hooks import StepView, overrides, task_hooks
 from formation_env.metrics import SUCCESS_TOLERANCE, VIOLATION_RATIO, user_metrics
-from formation_env.obstacles import START_TRIES, first_overlap
-from formation_env.scenarios import random_start
-from formation_env.schema import (
-    AGENT_INFO_KEYS,
-    STEP_INFO_KEYS,
-    agent_lists,
-    agent_rows,
-    team_arrays,
-    team_numbers,
-)
+from formation_env.schema import AGENT_INFO_KEYS, STEP_INFO_KEYS, team_arrays
 from formation_env.task import TaskInfo
 
 __all__ = [
@@ -70,96 +62,31 @@ __all__ = [
     "EPISODE_KEYS",
     "STEP_INFO_KEYS",
     "AGENT_INFO_KEYS",
+    "START_ROOM_DRAWS",
+    "START_ROOM_MIN",
 ]
 
 from formation_env.metrics import BUILTIN_NAMES as EPISODE_KEYS  # noqa: E402
-
-START_ROOM_DRAWS = 256
-"""Trial starts drawn at construction to check that obstacles leave room for starts."""
-START_ROOM_MIN = 0.1
-"""Least clear fraction of random starts an env with obstacles is built with."""
 
 PARALLEL_MIN_ENVS = 8
 """Batches of this many environments or more run the ``prange`` kernels."""
 _PARALLEL_LOCK = threading.Lock()
 """Held while a ``prange`` kernel runs: another Python thread runs the serial one."""
 
-_RESET_OPTIONS = ("initial_state", "spawn_radius", "reset_mask")
-_QUIET_OPTIONS = ("options",)
-"""Ignored without a warning: PettingZoo's API tests pass ``{"options": 1}`` only to
-check that ``reset`` takes options; any other unknown key (a typo) is warned about."""
 
-class NonFiniteStateError(FloatingPointError):
-    """A step made the state NaN or inf; the message names the source."""
-
-
-def _builtin_hooks(hooks: Any) -> bool:
-    """Whether every part of a task's hooks is this package's own code."""
-    if hooks is None:
-        return True
-    parts = hooks.parts if isinstance(hooks, CompositeHooks) else [hooks]
-    return all(type(p).__module__.startswith("formation_env.") for p in parts)
-
-
-@dataclasses.dataclass
-class StepResult:
-    """The arrays of one step, before any info dict is built.
-
-    Attributes:
-        obs: ``(B, n, obs_dim)`` float32 observations (after any autoreset).
-        rewards: ``(B, n)`` rewards.
-        terminated: ``(B,)`` team terminations.
-        truncated: ``(B,)`` team truncations.
-        env_out: ``(B, M_SIZE)`` team metrics of the instant (``kernel.M_*``).
-        agent_out: ``(B, n, 4)`` per-robot error, nearest distance, collision, depth.
-        t: ``(B,)`` steps of the episodes at this instant.
-        user: the registry's user-metric values of the instant, or ``None``.
-        episode: metrics of the episodes that ended (``(B,)`` arrays), or ``None``.
-        finished: ``(B,)`` mask of the episodes that ended, or ``None``.
-        final_obs: the last observations before an autoreset, or ``None``.
-    """
-
-    obs: np.ndarray
-    rewards: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    env_out: np.ndarray
-    agent_out: np.ndarray
-    t: np.ndarray
-    user: dict | None = None
-    episode: dict | None = None
-    finished: np.ndarray | None = None
-    final_obs: np.ndarray | None = None
-
-    def team(self, b: int, dt: float) -> dict[str, Any]:
-        """Environment ``b``'s metrics of the instant as Python numbers.
-
-        ``STEP_INFO_KEYS`` and the user metrics; ``dt`` [s] gives ``time_s``.
-        """
-        out = team_numbers(self.env_out[b].tolist(), int(self.t[b]), dt)
-        if self.user:
-            out.update({k: float(v[b]) for k, v in self.user.items()})
-        return out
-
-    def agents(self, b: int) -> dict[str, list]:
-        """Environment ``b``'s per-robot quantities: ``AGENT_INFO_KEYS`` -> lists."""
-        return agent_lists(self.agent_out[b].T.tolist())
-
-    def robots(self, b: int) -> list[dict[str, Any]]:
-        """Environment ``b``'s per-robot quantities, one dict per robot."""
-        return agent_rows(self.agent_out[b].tolist())
-
-
-class FormationCore:
+class FormationCore(ResetMixin, GuardMixin):
     """``num_envs`` formation-control tasks stepped together by compiled kernels.
 
     Args:
         num_envs: number of independent environments ``B``.
         config: a validated :class:`~formation_env.config.EnvConfig` (or ``None`` to
             build one from ``kwargs``).
-        autoreset: reset finished environments inside :meth:`step` (same-step
-            autoreset, see :meth:`step`); when false, a finished environment stays
-            frozen until the next :meth:`reset`.
+        autoreset: when finished environments start their next episode: true (the
+            default) or ``"SameStep"`` resets them inside the step that ends them
+            (see :meth:`step`); ``"NextStep"`` on the step after, which ignores
+            their action and reports their first instant with reward 0 and both
+            flags false; false or ``"Disabled"`` freezes them until the next
+            :meth:`reset` (``formation_env.autoreset``).
         num_threads: numba threads over environments (1, the default, suits
             training beside torch; more pays from about a thousand environments).
         **kwargs: environment keyword arguments (see ``EnvConfig``).
@@ -169,7 +96,7 @@ class FormationCore:
         self,
         num_envs: int,
         config: EnvConfig | None = None,
-        autoreset: bool = True,
+        autoreset: bool | str | AutoresetMode = True,
         num_threads: int = 1,
         **kwargs: Any,
     ) -> None:
@@ -202,7 +129,9 @@ class FormationCore:
             )
         self.task: TaskInfo = task
         self.num_envs = int(num_envs)
-        self.autoreset = bool(autoreset)
+        self._autoreset = Autoreset(autoreset, num_envs)
+        self.autoreset = self._autoreset.mode is AutoresetMode.SAME_STEP
+        """Whether finished environments reset in the step that ends them."""
         self.num_threads = int(num_threads)
         self.n_agents = task.n_agents
         self.layout = task.layout
@@ -216,7 +145,7 @@ class FormationCore:
         )
         self._user = user_metrics()
         self._guarded = bool(self._user) or not (
-            is_builtin(self.dynamics) and _builtin_hooks(self.hooks)
+            is_builtin(self.dynamics) and builtin_hooks(self.hooks)
         )
         self._build_constants()
         self._check_start_room()
@@ -225,7 +154,6 @@ class FormationCore:
         self._rngs: list[np.random.Generator] | None = None
         self._seeds: list[int | None] = [None] * self.num_envs
         self._needs_reset = True
-        self._step_only = False
         self._spare: tuple[np.ndarray, ...] | None = None
 
     # ------------------------------------------------------------------ set-up
@@ -353,270 +281,6 @@ class FormationCore:
         else:
             kernels[0](*args)
 
-    # ------------------------------------------------------------------ reset
-    def reset(
-        self,
-        seed: int | list[int] | None = None,
-        options: dict | None = None,
-        rngs: list[np.random.Generator] | None = None,
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start new episodes in every environment (or in the masked ones).
-
-        Args:
-            seed: ``None`` (continue each environment's generator), an integer ``s``
-                (environment ``b`` gets seed ``s + b``) or one seed per environment.
-                With a ``reset_mask``, only the masked environments are reseeded.
-            options: ``{"initial_state": poses}`` places robots exactly, with poses
-                ``(n, 3)`` ``[x, y, theta]`` [m, m, rad] (``(n, 2)`` for point robots),
-                or one per environment ``(num_envs, n, 3)``; ``{"spawn_radius": r}``
-                overrides the start disc [m]; ``{"reset_mask": mask}`` (``(num_envs,)``
-                bool) resets only the environments where ``mask`` is true, leaving the
-                others exactly as they are.
-            rngs: generators to use instead of seeding (one per environment); the
-                Gymnasium shell passes its own ``np_random``.
-
-        Returns:
-            observations ``(num_envs, n, obs_dim)`` float32 and infos (arrays).
-
-        Raises:
-            ValueError, TypeError: bad options or seeds; nothing changes then.
-        """
-        initial, spawn_radius, mask = self._parse_options(options)
-        new_rngs, new_seeds = self._parse_rngs(seed, rngs, mask)
-        envs = np.flatnonzero(mask)
-        generators = new_rngs if new_rngs is not None else self.rngs
-        # Start sampling draws from the generators and may still fail (a start disc
-        # too small): keep their states, so that a refused reset changes nothing.
-        saved = [generators[b].bit_generator.state for b in envs]
-        try:
-            starts = self._sample_starts(envs, initial, spawn_radius, generators)
-        except Exception:
-            for b, state in zip(envs, saved, strict=True):
-                generators[b].bit_generator.state = state
-            raise
-        # Everything that can fail has run: commit.
-        if new_rngs is not None:
-            self._rngs = new_rngs
-            for b in envs:
-                self._seeds[b] = new_seeds[b]
-        self._begin(envs, starts)
-        self._needs_reset = False
-        return self._obs, self._step_infos()
-
-    def _parse_rngs(
-        self, seed: Any, rngs: Any, mask: np.ndarray
-    ) -> tuple[list[np.random.Generator] | None, list[int | None]]:
-        """New generators (or ``None`` to keep the current ones); nothing is changed."""
-        if rngs is not None:
-            if len(rngs) != self.num_envs:
-                raise ValueError(f"need {self.num_envs} generators, got {len(rngs)}")
-            return list(rngs), list(self._seeds)
-        if seed is None:
-            return None, list(self._seeds)
-        seeds = self._parse_seed(seed)
-        current = self._rngs if self._rngs is not None else [None] * self.num_envs
-        out, used_seeds = list(current), list(self._seeds)
-        for b in np.flatnonzero(mask):
-            out[b], used_seeds[b] = seeding.np_random(seeds[b])
-        for b in range(self.num_envs):
-            if out[b] is None:
-                out[b] = seeding.np_random(None)[0]
-        return out, used_seeds
-
-    def _parse_seed(self, seed: Any) -> list[int]:
-        return validate_seed(seed, self.num_envs)
-
-    def _parse_options(
-        self, options: dict | None
-    ) -> tuple[np.ndarray | None, float | None, np.ndarray]:
-        if options is None:
-            return None, None, self._all
-        if not isinstance(options, dict):
-            raise TypeError(f"options must be a dict, got {type(options).__name__}")
-        unknown = set(options) - set(_RESET_OPTIONS) - set(_QUIET_OPTIONS)
-        if unknown:
-            # A warning, not an error: PettingZoo's API test passes arbitrary options
-            # and Gymnasium envs conventionally ignore keys they do not know.
-            logger.warn(
-                f"ignoring unknown reset option(s) {sorted(unknown)}; this env reads {list(_RESET_OPTIONS)}"
-            )
-        spawn_radius = options.get("spawn_radius")
-        if spawn_radius is not None:
-            if (
-                isinstance(spawn_radius, bool)
-                or not isinstance(spawn_radius, (int, float, np.integer, np.floating))
-                or not (math.isfinite(spawn_radius) and spawn_radius > 0)
-            ):
-                raise ValueError(
-                    f"spawn_radius must be a finite number > 0 [m], got {spawn_radius!r}"
-                )
-            spawn_radius = float(spawn_radius)
-        mask = self._parse_mask(options.get("reset_mask"))
-        initial = options.get("initial_state")
-        if initial is None:
-            return None, spawn_radius, mask
-        return self._parse_initial(initial), spawn_radius, mask
-
-    def _parse_mask(self, mask: Any) -> np.ndarray:
-        if mask is None:
-            return self._all
-        arr = np.asarray(mask)
-        if arr.shape != (self.num_envs,) or arr.dtype != bool:
-            raise ValueError(
-                f"reset_mask must be a bool array of shape ({self.num_envs},), got {arr.dtype} {arr.shape}"
-            )
-        if not arr.any():
-            raise ValueError(
-                "reset_mask selects no environment; set at least one entry to True"
-            )
-        if self._needs_reset and not arr.all():
-            raise RuntimeError(
-                "the first reset() must reset every environment; drop reset_mask"
-            )
-        return arr.copy()
-
-    def _parse_initial(self, initial: Any) -> np.ndarray:
-        poses = check_initial_state(
-            initial,
-            self.num_envs,
-            self.n_agents,
-            self._point,
-            2.0 * self.task.body_radius,
-        )
-        for b in range(self.num_envs if len(self._obstacles) else 0):
-            hit = first_overlap(poses[b, :, :2], self._obstacles, self.task.body_radius)
-            if hit is not None:
-                i, k, gap = hit
-                raise ValueError(
-                    f"initial_state places robot_{i} (environment {b}) {gap:.4g} m from "
-                    f"the centre of obstacle {k} {list(self.task.obstacles[k])}: its "
-                    f"body overlaps the disc; move the robot"
-                )
-        return poses
-
-    def _sample_starts(
-        self,
-        envs: np.ndarray,
-        initial: np.ndarray | None,
-        spawn_radius: float | None,
-        rngs: list,
-    ) -> np.ndarray:
-        """Start poses ``(len(envs), n, 3)`` of the environments to reset."""
-        task = self.task
-        if spawn_radius is None:
-            spawn_radius = self.config.spawn_radius
-        starts = np.empty((len(envs), self.n_agents, 3))
-        custom = overrides(self.hooks, "start")
-        for row, b in enumerate(envs):
-            if initial is not None:
-                starts[row] = initial[b]
-                continue
-            # Random starts are drawn again until no body touches an obstacle.
-            for _ in range(START_TRIES if len(self._obstacles) else 1):
-                poses = self._draw_start(rngs[b], custom, spawn_radius)
-                clear = first_overlap(
-                    np.asarray(poses)[:, :2], self._obstacles, task.body_radius
-                )
-                if clear is None:
-                    break
-            else:
-                raise ValueError(
-                    f"no start clear of the obstacles in {START_TRIES} draws; move the "
-                    f"obstacles off the start disc or pass another spawn_radius"
-                )
-            starts[row] = poses
-        if self._point:
-            starts[..., 2] = 0.0
-        return starts
-
-    def _draw_start(self, rng: Any, custom: bool, spawn_radius: Any) -> np.ndarray:
-        """One environment's start poses ``(n, 3)`` from its hooks or scenario."""
-        task = self.task
-        poses = self.hooks.start(rng, task, spawn_radius) if custom else None
-        if poses is not None:
-            poses = self._check_hook_start(poses)
-        elif self.scenario is not None:
-            poses = self.scenario.sample_start(
-                rng, task.formation, task.ell, spawn_radius
-            )
-        else:
-            radius = spawn_radius or max(
-                0.5, 2.0 * np.abs(task.formation.offsets).max()
-            )
-            poses = random_start(rng, task.formation, task.ell, radius)
-        return poses
-
-    def _check_hook_start(self, poses: Any) -> np.ndarray:
-        """A hook's start poses, checked as ``initial_state`` is (finite, in range,
-        no overlap), with an error that names the hook."""
-        try:
-            arr = np.asarray(poses)
-            if self._point and arr.shape == (self.n_agents, 3):
-                arr = arr[:, :2]
-            return check_initial_state(
-                arr, 1, self.n_agents, self._point, 2.0 * self.task.body_radius
-            )[0]
-        except (TypeError, ValueError) as error:
-            raise ValueError(
-                f"the start hook {type(self.hooks).__qualname__}.start returned poses "
-                f"that an initial_state would be refused for: {error}; fix the hook"
-            ) from None
-
-    def _check_start_room(self) -> None:
-        """Refuse, at construction, obstacles that leave too little room for starts.
-
-        A reset draws up to ``START_TRIES`` random team starts until one is clear of
-        every disc. ``START_ROOM_DRAWS`` trial draws estimate the clear fraction
-        ``p``; below ``START_ROOM_MIN`` a reset would fail with a probability of
-        about ``(1 - p) ** START_TRIES`` (1e-9 at ``p = 0.1``), so the env is refused
-        with the numbers instead of failing at random later.
-        """
-        if len(self._obstacles) == 0:
-            return
-        if self.scenario is not None and self.scenario.start == "fixed":
-            return  # checked by build_task
-        rng = np.random.default_rng(0)
-        custom = overrides(self.hooks, "start")
-        radius = self.config.spawn_radius
-        clear = 0
-        for _ in range(START_ROOM_DRAWS):
-            poses = self._draw_start(rng, custom, radius)
-            hit = first_overlap(poses[:, :2], self._obstacles, self.task.body_radius)
-            clear += hit is None
-        p = clear / START_ROOM_DRAWS
-        if p < START_ROOM_MIN:
-            failure = (1.0 - p) ** START_TRIES
-            raise ValueError(
-                f"the obstacles leave too little room for random starts: {clear} of "
-                f"{START_ROOM_DRAWS} trial starts are clear of every disc (p = "
-                f"{p:.3f}), so a reset would fail with probability {failure:.2g} "
-                f"after {START_TRIES} draws; need p >= {START_ROOM_MIN}. Move or "
-                f"shrink the obstacles near the start disc, or pass a larger "
-                f"spawn_radius"
-            )
-
-    def _begin(self, envs: np.ndarray, starts: np.ndarray) -> None:
-        """Put new episodes into ``envs`` and evaluate their first instant."""
-        mask = np.zeros(self.num_envs, dtype=bool)
-        mask[envs] = True
-        self.poses[envs] = starts
-        self.extra[envs] = 0.0
-        self._delay[envs] = 0.0
-        self.done[envs] = False
-        rs = self._rs
-        if not self._point:
-            rs[envs, :, R_COS] = np.cos(starts[..., 2])
-            rs[envs, :, R_SIN] = np.sin(starts[..., 2])
-        rs[envs, :, R_U : R_U + 2] = 0.0
-        rs[envs, :, R_APPLIED : R_APPLIED + 4] = 0.0
-        # Fresh output arrays: earlier ones may have been handed out.
-        self._obs = self._obs.copy()
-        self._env_out = self._env_out.copy()
-        self._agent_out = self._agent_out.copy()
-        self._run_task(mask, True, None)
-        self.episodes.start(mask)
-        self._apply_hooks(mask, None, None, None)
-
     # ------------------------------------------------------------------ step
     def validate_actions(self, actions: Any) -> np.ndarray:
         """Check an action array without changing anything; return it as float64.
@@ -659,12 +323,26 @@ class FormationCore:
                 finished and ``autoreset=False``.
             ValueError: bad actions (nothing changes).
         """
+        return self._public(self.step_result(actions))
+
+    def step_result(self, actions: Any) -> StepResult:
+        """:meth:`step` without building the infos dict (for the shells).
+
+        Same effects as :meth:`step`; returns the arrays of the step as a
+        :class:`StepResult` (per-team terminations, the kernel's metric arrays).
+        """
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
-        arr = self.validate_actions(actions)
+        return self._step_valid(self.validate_actions(actions))
+
+    def _step_valid(self, arr: np.ndarray) -> StepResult:
+        """:meth:`step_result` for actions :meth:`validate_actions` returned."""
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        due = self._autoreset.before_step()  # NextStep: these start over instead
         full = not self.done.any()
         active = self._all if full else ~self.done
-        if not full and not active.any():
+        if not full and not active.any() and due is None:
             raise RuntimeError(
                 "every environment has finished its episode; call reset() to start new ones"
             )
@@ -673,14 +351,18 @@ class FormationCore:
         # hooks, metrics) can, so with it the state is saved first and put back.
         saved = self._save() if self._guarded else None
         try:
-            result = self._advance(arr, active, full)
+            if due is not None and due.all():
+                return self._restart_all()
+            result = self._advance(arr, active, full, due)
         except BaseException:
             if saved is not None:
                 self._restore(saved)
             raise
-        return result if self._step_only else self._public(result)
+        return result
 
-    def _advance(self, arr: np.ndarray, active: np.ndarray, full: bool) -> StepResult:
+    def _advance(
+        self, arr: np.ndarray, active: np.ndarray, full: bool, due: np.ndarray | None
+    ) -> StepResult:
         """The body of :meth:`step` once the actions are valid."""
         noise = (
             self._draws(active, self.dynamics.noise_width)
@@ -710,61 +392,10 @@ class FormationCore:
         terminated, truncated = done[:, 0], done[:, 1]
         self._apply_hooks(active, arr, rewards, terminated)
         truncated &= ~terminated
-        return self._end_episodes(rewards, terminated, truncated)
-
-    def _refuse_nonfinite(self, flat: int) -> None:
-        """Raise for a state the dynamics model made NaN or inf (robot ``flat``)."""
-        b, i = divmod(int(flat), self.n_agents)
-        name = self.task.dynamics
-        state = self.poses[b, i].tolist() + self.extra[b, i].tolist()
-        if not self._guarded:
-            # A built-in model cannot get here with finite actions and valid
-            # parameters; if it ever does, the state is not trustworthy either way.
-            self._needs_reset = True
-        raise NonFiniteStateError(
-            f"the dynamics model {name!r} ({type(self.dynamics).__qualname__}) made "
-            f"the state of robot_{i} (environment {b}) non-finite: {state}; the step "
-            f"was undone. Fix the model's kernel (it must keep poses finite)"
-            + ("" if self._guarded else "; call reset() to go on")
-        )
-
-    def _save(self) -> tuple:
-        """What a step may change, to undo it (see :meth:`step`)."""
-        arrays = tuple(
-            a.copy()
-            for a in (
-                self.poses, self.extra, self._rs, self._delay, self.t, self._acc,
-                self._ring, self.done,
-            )
-        )  # fmt: skip
-        user = {k: v.copy() for k, v in self.episodes._user_acc.items()}
-        user_step = {k: v.copy() for k, v in self._user_step.items()}
-        rngs = (
-            None
-            if self._rngs is None
-            else [g.bit_generator.state for g in self._rngs]
-        )
-        refs = (self._obs, self._env_out, self._agent_out, self._rewards, self._spare)
-        return arrays, user, user_step, rngs, refs, self._needs_reset
-
-    def _restore(self, saved: tuple) -> None:
-        """Put back what :meth:`_save` saved."""
-        arrays, user, user_step, rngs, refs, needs_reset = saved
-        targets = (
-            self.poses, self.extra, self._rs, self._delay, self.t, self._acc,
-            self._ring, self.done,
-        )  # fmt: skip
-        for target, value in zip(targets, arrays, strict=True):
-            target[...] = value
-        for k, v in user.items():
-            self.episodes._user_acc[k][...] = v
-        for k, v in user_step.items():
-            self._user_step[k][...] = v
-        if rngs is not None and self._rngs is not None:
-            for g, state in zip(self._rngs, rngs, strict=True):
-                g.bit_generator.state = state
-        self._obs, self._env_out, self._agent_out, self._rewards, self._spare = refs
-        self._needs_reset = needs_reset
+        if due is not None:
+            terminated &= ~due  # frozen last step, starting over now: no end again
+            truncated &= ~due
+        return self._end_episodes(rewards, terminated, truncated, due)
 
     def _outputs(self) -> tuple[np.ndarray, ...]:
         """This step's output arrays: observations, team and robot metrics, rewards.
@@ -838,25 +469,12 @@ class FormationCore:
         if actions is not None and wants[2]:
             hooks.terminations(view, terminated)
 
-    def _user_values(self, metric: Any, view: StepView) -> np.ndarray:
-        """A user metric's ``(num_envs,)`` values of the instant, checked."""
-        try:
-            values = np.asarray(metric.step(view), dtype=np.float64)
-        except Exception as error:
-            raise RuntimeError(
-                f"metric {metric.name!r} failed ({type(error).__name__}: {error}); "
-                f"the step was undone"
-            ) from error
-        if values.shape != (self.num_envs,) and values.size != self.num_envs:
-            raise ValueError(
-                f"metric {metric.name!r} returned shape {values.shape}; its step "
-                f"function must return one value per environment, shape "
-                f"({self.num_envs},); the step was undone"
-            )
-        return values.reshape(self.num_envs)
-
     def _end_episodes(
-        self, rewards: np.ndarray, terminated: np.ndarray, truncated: np.ndarray
+        self,
+        rewards: np.ndarray,
+        terminated: np.ndarray,
+        truncated: np.ndarray,
+        due: np.ndarray | None,
     ) -> StepResult:
         """Episode ends and autoreset; the step's arrays, before any dict is built."""
         finished = terminated | truncated
@@ -870,26 +488,53 @@ class FormationCore:
             result.episode = self.episodes.finish(envs)
             result.finished = finished
             self.done[envs] = True
-            if self.autoreset:
-                result.final_obs = self._obs.copy()
-                result.t = t.copy()  # the reset below zeroes the clocks of envs
-                starts = self._sample_starts(envs, None, None, self.rngs)
-                self._begin(envs, starts)
-                result.obs = self._obs
+        now = self._autoreset.after_step(finished)  # SameStep: the finished ones
+        if now is not None:
+            result.final_obs = self._obs.copy()
+            result.t = t.copy()  # the reset below zeroes the clocks of envs
+            self._restart(np.flatnonzero(now))
+            result.obs = self._obs
+        if due is not None:
+            # NextStep: the environments that ended last step report their first
+            # instant, reward 0 and both flags false.
+            self._restart(np.flatnonzero(due))
+            result.obs, result.env_out, result.agent_out = (
+                self._obs, self._env_out, self._agent_out
+            )
+            result.user = dict(self._user_step) if self._user else None
+            rewards[due] = 0.0
         return result
 
-    def _public(self, r: StepResult) -> tuple:
-        """The Gymnasium-style return of :meth:`step` from a :class:`StepResult`."""
+    def _restart(self, envs: np.ndarray) -> None:
+        """Autoreset: new episodes in ``envs``, from their own generators."""
+        self._begin(envs, self._sample_starts(envs, None, None, self.rngs))
+
+    def _restart_all(self) -> StepResult:
+        """NextStep with every environment due: they all start over, no physics."""
+        self._restart(np.arange(self.num_envs))
+        self._autoreset.cleared(None)
+        result = self.current_result()
+        result.rewards = np.zeros((self.num_envs, self.n_agents))
+        return result
+
+    def result_infos(self, r: StepResult) -> dict[str, Any]:
+        """The infos of a :class:`StepResult` as arrays, without the ``final_*`` entries.
+
+        The instant's metrics (``STEP_INFO_KEYS``, ``AGENT_INFO_KEYS``, the user
+        metrics) and, on a step that ended episodes, ``infos["formation_episode"]``
+        masked by ``infos["_formation_episode"]``.
+        """
         infos = self._infos_of(r.env_out, r.agent_out, r.t, r.user)
         if r.finished is not None:
             infos["formation_episode"] = r.episode
             infos["_formation_episode"] = r.finished
-            if r.final_obs is not None:
-                infos["final_obs"] = r.final_obs
-                infos["_final"] = r.finished
-                infos["final_info"] = {
-                    k: v.copy() for k, v in infos.items() if isinstance(v, np.ndarray)
-                }
+        return infos
+
+    def _public(self, r: StepResult) -> tuple:
+        """The Gymnasium-style return of :meth:`step` from a :class:`StepResult`."""
+        infos = self.result_infos(r)
+        if r.final_obs is not None:
+            infos.update(core_final(r.final_obs, infos, r.finished))
         shape = (self.num_envs, self.n_agents)
         term_n = np.empty(shape, dtype=bool)
         term_n[...] = r.terminated[:, None]
@@ -904,18 +549,6 @@ class FormationCore:
         return StepResult(
             self._obs, self._rewards, zeros, zeros, self._env_out, self._agent_out, self.t, user
         )  # fmt: skip
-
-    def step_result(self, actions: Any) -> StepResult:
-        """:meth:`step` without building the infos dict (for the single-team shells).
-
-        Same effects as :meth:`step`; returns the arrays of the step as a
-        :class:`StepResult` (per-team terminations, the kernel's metric arrays).
-        """
-        self._step_only = True
-        try:
-            return self.step(actions)
-        finally:
-            self._step_only = False
 
     # ------------------------------------------------------------------ infos
     def current_infos(self) -> dict[str, Any]:

@@ -34,25 +34,14 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from formation_env.actions import action_shape, joint_action_space
+from formation_env.autoreset import autoreset_mode as _autoreset_mode
+from formation_env.autoreset import final_info, final_obs
 from formation_env.config import real_array
-from formation_env.schema import STEP_INFO_KEYS
 from formation_env.envs.infos import batched_episode
 from formation_env.envs.vector import FormationVectorEnv
+from formation_env.schema import STEP_INFO_KEYS
 
 __all__ = ["FormationGymVectorEnv", "make_vector"]
-
-
-def _mode(value: Any) -> AutoresetMode:
-    if isinstance(value, AutoresetMode):
-        return value
-    try:
-        return AutoresetMode(value)
-    except ValueError:
-        names = [m.value for m in AutoresetMode]
-        raise ValueError(
-            f"autoreset_mode must be one of {names} (or a gymnasium.vector.AutoresetMode), "
-            f"got {value!r}"
-        ) from None
 
 
 class FormationGymVectorEnv(VectorEnv):
@@ -82,10 +71,10 @@ class FormationGymVectorEnv(VectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **kwargs: Any,
     ) -> None:
-        mode = _mode(autoreset_mode)
-        # The core never resets by itself: this shell resets finished environments
-        # through the reset mask, at the time the chosen mode says.
-        self.core = FormationVectorEnv(num_envs, autoreset=False, **kwargs)
+        mode = _autoreset_mode(autoreset_mode)
+        # The core resets finished environments at the time the mode says
+        # (formation_env.autoreset); this shell reshapes and flattens.
+        self.core = FormationVectorEnv(num_envs, autoreset=mode, **kwargs)
         core = self.core
         self.num_envs = core.num_envs
         self.task = core.task
@@ -104,7 +93,6 @@ class FormationGymVectorEnv(VectorEnv):
         self.metadata = dict(
             self.metadata, autoreset_mode=mode, render_fps=round(1.0 / self.task.dt)
         )
-        self._autoreset_envs = np.zeros(self.num_envs, dtype=bool)
         # Every environment has every key at every step: one shared, read-only mask.
         self._all = np.ones(self.num_envs, dtype=bool)
         self._all.flags.writeable = False
@@ -136,11 +124,6 @@ class FormationGymVectorEnv(VectorEnv):
         obs, infos = self.core.reset(seed=seed, options=options)
         if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             super().reset(seed=int(seed))
-        mask = None if options is None else options.get("reset_mask")
-        if mask is None:
-            self._autoreset_envs[:] = False
-        else:
-            self._autoreset_envs[np.asarray(mask)] = False
         return self._joint(obs), self._infos(infos)
 
     def step(
@@ -156,56 +139,23 @@ class FormationGymVectorEnv(VectorEnv):
                 f"actions must have shape ({B}, {width * n}): {what} of each of the "
                 f"{n} robots, for each of the {B} environments; got {arr.shape}"
             )
-        mode = self.autoreset_mode
-        pending = (
-            self._autoreset_envs.copy() if mode is AutoresetMode.NEXT_STEP else None
-        )
-        if pending is not None and pending.all():
-            # Every environment starts over: no physics this step.
-            obs, infos = self.core.reset()
-            rewards = np.zeros(B)
-            term = np.zeros(B, dtype=bool)
-            trunc = np.zeros(B, dtype=bool)
-            out = self._infos(infos)
-            self._autoreset_envs = np.zeros(B, dtype=bool)
-        else:
-            obs, rew_n, term_n, trunc_n, infos = self.core.step(arr.reshape(B, n, *self._per_robot))
-            rewards = rew_n.mean(axis=1)
-            term, trunc = term_n[:, 0].copy(), trunc_n[:, 0].copy()
-            out = self._infos(infos)
-            finished = term | trunc
-            if mode is AutoresetMode.SAME_STEP and finished.any():
-                obs, out = self._same_step_reset(obs, out, finished)
-            elif pending is not None and pending.any():
-                episode = {k: v for k, v in out.items() if "formation_episode" in k}
-                obs, fresh = self.core.reset(options={"reset_mask": pending})
-                out = self._infos(fresh) | episode
-            self._autoreset_envs = finished
-        if pending is not None and pending.any():
-            rewards[pending] = 0.0
-        return self._joint(obs), rewards, term, trunc, out
-
-    def _same_step_reset(
-        self, obs: np.ndarray, out: dict[str, Any], finished: np.ndarray
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Reset the finished environments now; their last step goes to ``final_*``."""
-        final_obs = np.full(self.num_envs, None, dtype=object)
-        for b in np.flatnonzero(finished):
-            final_obs[b] = obs[b].reshape(-1).copy()
-        final_info: dict[str, Any] = {}
-        for key, value in out.items():
-            if not key.startswith("_"):
-                final_info[key] = np.where(finished, value, np.zeros_like(value))
-                final_info["_" + key] = finished.copy()
-        obs, fresh = self.core.reset(options={"reset_mask": finished})
-        infos = self._infos(fresh)
-        infos.update(
-            final_obs=final_obs,
+        core = self.core
+        r = core.step_result(arr.reshape(B, n, *self._per_robot))
+        rewards = r.rewards.mean(axis=1)
+        term, trunc = r.terminated.copy(), r.truncated.copy()
+        if r.final_obs is None:
+            return self._joint(r.obs), rewards, term, trunc, self._infos(core.result_infos(r))
+        # SameStep: the infos are the next episode's first; the ending step's go to
+        # final_obs and final_info (Gymnasium's layout).
+        finished = r.finished
+        out = self._infos(core.current_infos())
+        out.update(
+            final_obs=final_obs(self._joint(r.final_obs), finished),
             _final_obs=finished.copy(),
-            final_info=final_info,
+            final_info=final_info(self._infos(core.result_infos(r)), finished),
             _final_info=finished.copy(),
         )
-        return obs, infos
+        return self._joint(r.obs), rewards, term, trunc, out
 
     def _joint(self, obs: np.ndarray) -> np.ndarray:
         return obs.reshape(self.num_envs, -1)

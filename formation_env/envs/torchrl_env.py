@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from formation_env.actions import N_DISCRETE
+from formation_env.autoreset import AutoresetMode
 from formation_env.schema import AGENT_INFO_KEYS, STEP_INFO_KEYS
 from formation_env.envs.infos import batched_episode, episode_info_keys
 from formation_env.envs.vector import FormationVectorEnv
@@ -125,7 +126,10 @@ class _FormationTorchRL:
 
     def __init__(self, num_envs: int, device: str = "cpu", **kwargs: Any) -> None:
         torch = _LIB["torch"]
-        self.core = FormationVectorEnv(num_envs, autoreset=False, **kwargs)
+        # TorchRL resets finished environments itself, through a "_reset" mask.
+        self.core = FormationVectorEnv(
+            num_envs, autoreset=AutoresetMode.DISABLED, **kwargs
+        )
         super().__init__(
             device=device,
             batch_size=torch.Size([self.core.num_envs]),

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from formation_env.autoreset import AutoresetMode
 from formation_env.core import FormationCore
 
 __all__ = ["FormationVectorEnv", "vector_env"]
@@ -27,7 +28,9 @@ class FormationVectorEnv(FormationCore):
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": "SameStep"}
 
-    def __init__(self, num_envs: int, autoreset: bool = True, **kwargs: Any) -> None:
+    def __init__(
+        self, num_envs: int, autoreset: bool | str | AutoresetMode = True, **kwargs: Any
+    ) -> None:
         super().__init__(num_envs, autoreset=autoreset, **kwargs)
         if self.config.render_mode == "human":
             raise ValueError(
@@ -35,7 +38,11 @@ class FormationVectorEnv(FormationCore):
                 "render_mode='rgb_array' or leave it out"
             )
         self.render_mode = "rgb_array"
-        self.metadata = dict(self.metadata, render_fps=round(1.0 / self.task.dt))
+        self.metadata = dict(
+            self.metadata,
+            render_fps=round(1.0 / self.task.dt),
+            autoreset_mode=self._autoreset.mode.value,
+        )
         self._renderers: dict[int, Any] = {}
         self.single_observation_space = spaces.Box(
             -np.inf, np.inf, (self.obs_dim,), np.float32
@@ -88,15 +95,17 @@ class FormationVectorEnv(FormationCore):
 
 
 def vector_env(
-    num_envs: int, autoreset: bool = True, **kwargs: Any
+    num_envs: int, autoreset: bool | str | AutoresetMode = True, **kwargs: Any
 ) -> FormationVectorEnv:
     """Create ``num_envs`` environments stepped together (the fast path).
 
     Args:
         num_envs: batch size ``B``.
         autoreset: reset finished environments inside ``step`` (same-step autoreset:
-            ``infos["final_obs"]``, ``infos["_final"]``, ``infos["formation_episode"]``); when
-            false a finished environment freezes until ``reset()``.
+            ``infos["final_obs"]``, ``infos["_final"]``, ``infos["formation_episode"]``);
+            ``"NextStep"`` resets it on the step after (Gymnasium's default mode);
+            false (``"Disabled"``) freezes it until ``reset()``
+            (:mod:`formation_env.autoreset`).
         **kwargs: the same keyword arguments as :func:`formation_env.parallel_env`.
     """
     return FormationVectorEnv(num_envs, autoreset=autoreset, **kwargs)
