@@ -66,6 +66,11 @@ RENDER_MODES = ("human", "rgb_array")
 class EnvConfig:
     """All keyword arguments of the environment, with units.
 
+    The dynamics models' parameters (``u_max``, ``ell``, the wheels',
+    ``actuation_noise``, ``wheel_accel_max``) are fields of the models' own ``Params``
+    dataclasses (``formation_env.dynamics.unicycle.UnicycleParams``, ...): their
+    defaults here are the models', and each is checked by that field's bounds.
+
     Attributes:
         scenario: a scenario name (see ``formation_env.SCENARIOS``); ``None`` builds a
             task from ``n_agents`` / ``formation``.

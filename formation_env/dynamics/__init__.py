@@ -18,8 +18,10 @@ the names. See ``docs/extending.md`` for a recipe.
 
 from __future__ import annotations
 
-# The built-in models register themselves on import.
-from formation_env.dynamics import point, unicycle, unicycle_accel  # noqa: E402,F401,I001
+# The built-in models register themselves on import (submodules: no self-import).
+import formation_env.dynamics.point  # noqa: F401,I001
+import formation_env.dynamics.unicycle  # noqa: F401
+import formation_env.dynamics.unicycle_accel  # noqa: F401
 from formation_env.dynamics.base import (
     ENTRY_POINT_GROUP,
     Dynamics,

@@ -187,15 +187,20 @@ def dynamics_models() -> list[str]:
 
     The registered ones, then the installed entry points not loaded yet.
     """
-    return list(_MODELS) + [name for name in _installed() if name not in _MODELS]
+    return _names(_installed())
+
+
+def _names(installed: dict[str, metadata.EntryPoint]) -> list[str]:
+    return list(_MODELS) + [name for name in installed if name not in _MODELS]
 
 
 def _load(name: str) -> type[Dynamics]:
     """Load and register the entry point called ``name``."""
-    entry = _installed().get(name)
+    installed = _installed()  # one scan of the installed packages (tens of ms)
+    entry = installed.get(name)
     if entry is None:
         raise ValueError(
-            f"dynamics must be one of {dynamics_models()}, got dynamics = {name!r}"
+            f"dynamics must be one of {_names(installed)}, got dynamics = {name!r}"
         )
     try:
         model = entry.load()
