@@ -38,6 +38,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from formation_env._columns import Columns
 from formation_env.dynamics._common import (
     R_ALPHA,
     R_ALPHA_PREV,
@@ -52,61 +53,62 @@ from formation_env.dynamics._common import (
 
 __all__ = ["task_serial", "task_parallel", "task_params", "first_nonfinite"]
 
-# Task parameters.
-(
-    T_D,
-    T_TOL,
-    T_COLLIDE,
-    T_ELL,
-    T_W_PROGRESS,
-    T_W_DISTANCE,
-    T_W_COLLISION,
-    T_W_CONTROL,
-    T_W_FORMATION,
-    T_TERM_COLLISION,
-    T_TERM_SUCCESS,
-    T_MAX_CYCLES,
-    T_DT,
-    T_VIOLATION,
-    T_POINT,
-    T_POS_NOISE,
-    T_HEAD_NOISE,
-    T_SLOT_HEADING,
-    T_SLOT_ERROR,
-    T_SLOT_RELATIVE,
-    T_SLOT_HEADINGS,
-) = range(21)
-T_SIZE = 21
-# Accumulators.
-(
-    A_MIN_RATIO,
-    A_COLLISION,
-    A_VIOLATION,
-    A_EFFORT,
-    A_PATH,
-    A_TV,
-    A_RETURN,
-    A_LAST_BAD,
-    A_OBSTACLE_COLLISION,
-    A_OBSTACLE_CLEARANCE,
-) = range(10)
-A_SIZE = 10
-# Per-environment step metrics.
-(
-    M_ERROR,
-    M_MIN_DISTANCE,
-    M_RATIO,
-    M_COLLISION,
-    M_VIOLATION,
-    M_REACHED,
-    M_TERMINATED,
-    M_TRUNCATED,
-    M_OBSTACLE_COLLISION,
-    M_OBSTACLE_CLEARANCE,
-) = range(10)
-M_SIZE = 10
-# M_OBSTACLE_CLEARANCE is min over robots and obstacles of (front-point distance to
-# the disc's edge) / d, +inf without obstacles (the infimum of an empty set).
+# Task parameters (the float64 vector ``tp``), written by :func:`task_params`.
+_t = Columns()
+T_D = _t()  # d [m], the least allowed distance between front points
+T_TOL = _t()  # the formation tolerance [m] (a fraction of d)
+T_COLLIDE = _t()  # 2 r_body [m]: bodies closer than this touch
+T_ELL = _t()  # ell [m], the front point's distance ahead of the axle
+T_W_PROGRESS = _t()  # reward weights [1/m, -, -, -, -]
+T_W_DISTANCE = _t()
+T_W_COLLISION = _t()
+T_W_CONTROL = _t()
+T_W_FORMATION = _t()
+T_TERM_COLLISION = _t()  # 1: a collision ends the episode
+T_TERM_SUCCESS = _t()  # 1: reaching the formation ends the episode
+T_MAX_CYCLES = _t()  # steps of an episode
+T_DT = _t()  # the sample period [s]
+T_VIOLATION = _t()  # the violation distance [m] (0.98 d)
+T_POINT = _t()  # 1 for point robots (ell = 0: no heading)
+T_POS_NOISE = _t()  # measurement noise of positions [m] and headings [rad]
+T_HEAD_NOISE = _t()
+T_SLOT_HEADING = _t()  # observation slots of the fields the kernel writes (-1: none)
+T_SLOT_ERROR = _t()
+T_SLOT_RELATIVE = _t()
+T_SLOT_HEADINGS = _t()
+T_SIZE = _t.size
+
+# Episode accumulators (``acc`` ``(B, A_SIZE)``), read by ``formation_env.episode``.
+_a = Columns()
+A_MIN_RATIO = _a()  # least min_distance / d so far
+A_COLLISION = _a()  # 1 once any body touched
+A_VIOLATION = _a()  # 1 once front points came closer than 0.98 d
+A_EFFORT = _a()  # sum of dt mean_i ||u_i||^2 [m^2/s]
+A_PATH = _a()  # sum of the mean front-point step length [m]
+A_TV = _a()  # sum of mean_i ||u_i(t) - u_i(t-1)|| [m/s]
+A_RETURN = _a()  # sum of the team's mean reward
+A_LAST_BAD = _a()  # the last step with the formation error above tolerance (-1: none)
+A_OBSTACLE_COLLISION = _a()  # 1 once a body touched an obstacle disc
+A_OBSTACLE_CLEARANCE = _a()  # least obstacle clearance / d so far
+A_SIZE = _a.size
+
+# Per-environment step metrics (``env_out`` ``(B, M_SIZE)``): the public keys are
+# declared in ``formation_env.schema``. M_TERMINATED and M_TRUNCATED stay adjacent
+# (the core reads them as one slice).
+_m = Columns()
+M_ERROR = _m()  # formation error [m]
+M_MIN_DISTANCE = _m()  # least front-point distance [m]
+M_RATIO = _m()  # M_MIN_DISTANCE / d
+M_COLLISION = _m()  # 1: two bodies (or a body and a disc) overlap
+M_VIOLATION = _m()  # 1: front points closer than 0.98 d
+M_REACHED = _m()  # 1: formation error within tolerance
+M_TERMINATED = _m()
+M_TRUNCATED = _m()
+M_OBSTACLE_COLLISION = _m()  # 1: a body touches an obstacle disc
+# Min over robots and obstacles of (front-point distance to the disc's edge) / d,
+# +inf without obstacles (the infimum of an empty set).
+M_OBSTACLE_CLEARANCE = _m()
+M_SIZE = _m.size
 
 
 def task_params(
@@ -391,9 +393,12 @@ def _start(b, rs, agent_out, env_out, tp, t, acc, ring):
 
 @njit(**INLINE)
 def _unsafe(b, i, agent_out, tp):
-    """1 when robot ``i`` is unsafe at this instant: another front point closer than
-    the violation distance (0.98 d, as ``violation``), or its body touching a robot
-    or an obstacle (GCBF+'s "unsafe", per robot)."""
+    """1 when robot ``i`` is unsafe at this instant, else 0.
+
+    Unsafe: another front point closer than the violation distance (0.98 d, as
+    ``violation``), or its body touching a robot or an obstacle (GCBF+'s "unsafe",
+    per robot).
+    """
     if agent_out[b, i, 1] < tp[T_VIOLATION] or agent_out[b, i, 2] != 0.0:
         return 1.0
     return 0.0
@@ -414,7 +419,16 @@ def _task_env(
     _observe(b, rs, poses, noise, geom, tp, template, obs)
 
 
-@njit(cache=True, error_model="numpy")
+# The serial kernels run without numba's reference counting (``_nrt=False``; they
+# allocate nothing): with it, every inlined helper's array arguments were counted
+# in and out at each environment, which made the plain loop about 3x slower than
+# the same body under ``prange`` (whose outlined body is not counted). Measured
+# (best of 40, one thread): 31 -> 10 us at 64 x 3, 0.46 -> 0.14 ms at 1024 x 3,
+# 3.8 -> 1.2 ms at 8192 x 3; the same bits.
+SERIAL = dict(cache=True, error_model="numpy", _nrt=False)
+
+
+@njit(**SERIAL)
 def task_serial(
     active, start, actions, poses, rs, noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out
 ):  # fmt: skip
@@ -439,7 +453,7 @@ def task_parallel(
             _task_env(b, start, actions, poses, rs, noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out)  # fmt: skip
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**SERIAL)
 def first_nonfinite(active, poses, extra, rs):
     """The first robot whose state is not finite after a dynamics step, or ``-1``.
 
