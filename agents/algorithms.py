@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 __all__ = [
@@ -121,11 +121,14 @@ def build_model(cfg: Any, env: Any) -> Any:
             f"are a {space}; pick another --algo"
         )
     n_agents = env.n_agents if cfg.k_neighbours is None else None
+    # The network is SB3's ActorCriticPolicy for every registered algorithm; the spec
+    # tells a residual one by the model file's algo names (ppo, residual_ppo).
+    network = replace(cfg, algo=RESIDUAL_PREFIX + "ppo" if cfg.residual else "ppo")
     return algorithm.sb3_class(
         "MlpPolicy",
         env,
         **algorithm.hyperparameters(cfg),
-        policy_kwargs=policy_spec(cfg, n_agents=n_agents).policy_kwargs(),
+        policy_kwargs=policy_spec(network, n_agents=n_agents).policy_kwargs(),
         tensorboard_log=str(cfg.run_dir / "tb") if cfg.tensorboard else None,
         seed=cfg.seed,
         device="cpu",

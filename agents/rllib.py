@@ -11,6 +11,12 @@ One command (a local Ray, or ``--address auto`` on a cluster)::
 
     python -m agents.rllib --scenario triangle --num-env-runners 8 --iterations 200
 
+The command goes through ``formation-train``'s configuration: ``--scenario`` and
+``--env`` make a :class:`agents.train_config.TrainConfig` (its presets and checks), and
+:func:`env_config` and :func:`ppo_settings` give RLlib the same training env (the
+scenario with the preset's training ``env_kwargs``: coarser ``dt``, shaped rewards)
+and the same learning rate, discount, epochs and seed as ``formation-train`` uses.
+
 Needs ``pip install "formation-env[rllib]"`` (``ray[rllib]``). The result is an RLlib
 checkpoint (``--out``), not a ``formation-train`` model: the benchmark's ``ppo`` and
 ``residual_ppo`` are trained with ``formation-train``.
@@ -23,7 +29,18 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ENV_NAME", "make_env", "build_config", "train", "main"]
+from agents.suite import MIX
+from agents.train_config import TrainConfig, make_train_config
+
+__all__ = [
+    "ENV_NAME",
+    "make_env",
+    "env_config",
+    "ppo_settings",
+    "build_config",
+    "train",
+    "main",
+]
 
 ENV_NAME = "formation_env_parallel"
 """The name the env is registered under in Ray's registry."""
@@ -38,6 +55,40 @@ def make_env(env_config: dict[str, Any]) -> Any:
     return ParallelPettingZooEnv(formation_env.parallel_env(**env_config))
 
 
+def env_config(cfg: TrainConfig) -> dict[str, Any]:
+    """RLlib's ``env_config`` of a ``formation-train`` configuration.
+
+    The scenario with the run's training ``env_kwargs``, on the k-nearest observation
+    (``cfg.k_neighbours`` slots, or the env's default 6), as ``formation-train`` trains
+    a k-nearest policy.
+
+    Raises:
+        ValueError: ``cfg`` is a ``mix`` run (one RLlib env is one scenario).
+    """
+    if cfg.scenario == MIX:
+        raise ValueError(
+            "the RLlib trainer runs one scenario; pass --scenario NAME, not 'mix'"
+        )
+    out = {"scenario": cfg.scenario, "observation": "k_nearest"}
+    if cfg.k_neighbours is not None:
+        out["k_neighbours"] = cfg.k_neighbours
+    return out | dict(cfg.env_kwargs)
+
+
+def ppo_settings(cfg: TrainConfig) -> dict[str, Any]:
+    """:func:`build_config`'s learning settings from a ``formation-train`` config.
+
+    The learning rate (constant in RLlib; ``formation-train`` anneals it to 10 %), the
+    discount per env step, the epochs per batch and the seed.
+    """
+    return {
+        "lr": cfg.learning_rate,
+        "gamma": cfg.gamma,
+        "num_epochs": cfg.n_epochs,
+        "seed": cfg.seed,
+    }
+
+
 def _shared(agent_id: Any, *args: Any, **kwargs: Any) -> str:
     """Every robot acts with the one shared policy."""
     return "shared"
@@ -49,6 +100,9 @@ def build_config(
     train_batch_size: int = 4000,
     minibatch_size: int = 512,
     seed: int = 0,
+    lr: float = 3e-4,
+    gamma: float = 0.99,
+    num_epochs: int = 5,
 ) -> Any:
     """A ``PPOConfig`` with one shared policy over ``formation_env`` robots.
 
@@ -59,6 +113,9 @@ def build_config(
         train_batch_size: robot-steps per training iteration.
         minibatch_size: SGD minibatch [robot-steps].
         seed: RLlib's seed.
+        lr: Adam step size.
+        gamma: discount per env step.
+        num_epochs: SGD passes over each training batch.
 
     Returns:
         The RLlib ``PPOConfig``.
@@ -76,9 +133,9 @@ def build_config(
         .training(
             train_batch_size=train_batch_size,
             minibatch_size=minibatch_size,
-            num_epochs=5,
-            lr=3e-4,
-            gamma=0.99,
+            num_epochs=num_epochs,
+            lr=lr,
+            gamma=gamma,
         )
         .debugging(seed=seed)
     )
@@ -127,18 +184,28 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--num-env-runners", type=int, default=2)
     parser.add_argument("--iterations", type=int, default=10)
     parser.add_argument("--train-batch-size", type=int, default=4000)
+    parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--address", default=None, help="Ray cluster (e.g. auto)")
     parser.add_argument("--out", default=None, help="checkpoint folder")
     args = parser.parse_args(argv)
+    try:
+        cfg = make_train_config(
+            args.scenario, "ppo", env_kwargs=args.env, seed=args.seed
+        )
+        config = env_config(cfg)
+        make_env(config).close()  # bad env settings fail here, before Ray starts
+    except (ValueError, KeyError) as error:
+        parser.error(str(error))
     import ray
 
     ray.init(address=args.address)
     rows = train(
-        {"scenario": args.scenario} | args.env,
+        config,
         iterations=args.iterations,
         out=args.out,
         num_env_runners=args.num_env_runners,
         train_batch_size=args.train_batch_size,
+        **ppo_settings(cfg),
     )
     for row in rows:
         print(json.dumps(row))
