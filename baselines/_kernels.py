@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from baselines.geometry import COINCIDENT_FRACTION
+from baselines.geometry import ACTIVE_TOL, COINCIDENT_FRACTION
 
 __all__ = [
     "cbf_filter_velocity",
@@ -75,15 +75,25 @@ def _normalise(fx, fy, mu, eps_n, out, r):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def _vector_field(fe, rel, desired, obstacles, mask, gains, out):  # pragma: no cover
+def _vector_field(
+    fe, rel, desired, obstacles, mask, graph, gains, out
+):  # pragma: no cover
     """Eqs. (9), (10), (22) with obstacle foci, row by row.
 
-    ``gains``: k, eta, epsilon, mu, eps_n, d, eta_o, epsilon_o, margin.
+    ``gains``: k, eta, epsilon, mu, eps_n, d, eta_o, epsilon_o, margin. ``graph``
+    ``(R, m)``: the neighbour mask, whose row sum (the degree) divides ``k``; of zero
+    width, ``k`` is used as it is.
     """
-    k, eta, epsilon, mu, eps_n, d, eta_o, epsilon_o, margin = gains
+    k_law, eta, epsilon, mu, eps_n, d, eta_o, epsilon_o, margin = gains
     floor, d2 = COINCIDENT_FRACTION * d, d * d
     floor_o = COINCIDENT_FRACTION * margin
     for r in range(fe.shape[0]):
+        k = k_law
+        if graph.shape[1]:
+            degree = 0.0
+            for j in range(graph.shape[1]):
+                degree += graph[r, j]
+            k = k_law / max(degree, 1.0)
         bx, by = 0.0, 0.0
         for j in range(rel.shape[1]):
             ex, ey, r2 = _separation(
@@ -154,6 +164,7 @@ def _khatib(fe, rel, desired, obstacles, mask, gains, variant, out):  # pragma: 
 
 _NO_DISCS = np.zeros((1, 0, 3))
 _NO_MASK = np.zeros((1, 0))
+_NO_GRAPH = np.zeros((1, 0))
 
 
 def _flat(a: NDArray, lead: tuple[int, ...], tail: tuple[int, ...]) -> NDArray:
@@ -196,21 +207,28 @@ def _rows(
 
 
 def vector_field_velocity(
-    fe, rel, desired, params, d, obstacles=None, mask=None
+    fe, rel, desired, params, d, obstacles=None, mask=None, neighbour_mask=None
 ) -> NDArray:
     """Compiled :func:`baselines.vector_field.vector_field_control` (same arguments).
 
     Returns:
         ``(..., 2)`` [m/s] the normalised front-point velocity.
     """
+    from baselines.vector_field import degree_gain
+
     lead, arrays = _rows(fe, rel, desired, obstacles, mask)
+    graph = _NO_GRAPH
+    if params.degree_normalised:
+        degree_gain(params.k, neighbour_mask, True)  # refuses a missing mask
+        m = arrays[1].shape[1]
+        graph = _flat(np.asarray(neighbour_mask, np.float64), lead, (m,))
     margin = params.obstacle_margin or 0.5 * d
     gains = (
         params.k, params.eta, params.epsilon, params.mu, params.eps_n, d,
         params.eta_obstacle, params.epsilon_obstacle, margin,
     )  # fmt: skip
     out = np.empty((arrays[0].shape[0], 2))
-    _vector_field(*arrays, tuple(float(g) for g in gains), out)
+    _vector_field(*arrays, graph, tuple(float(g) for g in gains), out)
     return out.reshape(lead + (2,))
 
 
@@ -435,7 +453,47 @@ def cbf_velocity(fe, rel, desired, params, d, obstacles=None, mask=None) -> NDAr
     return out.reshape(lead + (2,))
 
 
-def cbf_filter_velocity(u_nom, rel, desired, d, gamma) -> NDArray:
+@njit(cache=True, error_model="numpy")
+def _unstall(u_nom, out, a, b, turn, stall, turned, how):  # pragma: no cover
+    """``baselines.cbf.unstall_nominal`` and the second projection, row by row.
+
+    Rows left to DAQP get ``how = 3`` and their turned nominal in ``turned``; rows
+    that are not stalled get ``how = 0`` (``out`` kept).
+    """
+    total = a.shape[1]
+    scale = np.empty(total)
+    slack = np.empty(total)
+    for r in range(out.shape[0]):
+        how[r] = 0
+        ux, uy = u_nom[r, 0], u_nom[r, 1]
+        speed = np.sqrt(ux * ux + uy * uy)
+        kept = np.sqrt(out[r, 0] * out[r, 0] + out[r, 1] * out[r, 1])
+        if not (speed > 0.0 and kept < stall * speed):
+            continue
+        tx, ty = 0.0, 0.0
+        for j in range(total):
+            gap = b[r, j] - (a[r, j, 0] * out[r, 0] + a[r, j, 1] * out[r, 1])
+            if gap <= ACTIVE_TOL * (1.0 + abs(b[r, j])):
+                norm = np.sqrt(a[r, j, 0] * a[r, j, 0] + a[r, j, 1] * a[r, j, 1])
+                tx += a[r, j, 1] / norm
+                ty -= a[r, j, 0] / norm
+        length = np.sqrt(tx * tx + ty * ty)
+        if not length > 0.0:
+            continue
+        gain = turn * speed / length
+        vx, vy = ux + gain * tx, uy + gain * ty
+        turned[r, 0], turned[r, 1] = vx, vy
+        how[r], wx, wy = _project_row(vx, vy, a[r], b[r], scale, slack)
+        if how[r] == 0:
+            out[r, 0], out[r, 1] = vx, vy
+        elif how[r] != 3:
+            out[r, 0], out[r, 1] = wx, wy
+
+
+def cbf_filter_velocity(
+    u_nom, rel, desired, d, gamma, obstacles=None, mask=None, margin=0.0,
+    turn=0.0, stall=0.0,
+) -> NDArray:  # fmt: skip
     """Compiled :func:`baselines.cbf.cbf_filter` (the shield's QP).
 
     Args:
@@ -444,6 +502,11 @@ def cbf_filter_velocity(u_nom, rel, desired, d, gamma) -> NDArray:
         desired: ``(..., m, 2)`` [m] ``c_ij``.
         d: [m] safety radius.
         gamma: [1/s] class-K gain.
+        obstacles: ``(..., K, 3)`` [m] observed discs, or ``None``.
+        mask: ``(..., K)`` their mask.
+        margin: [m] clearance kept from a disc's edge.
+        turn: [-] tangential term for stalled robots (0: none).
+        stall: [-] kept speed fraction below which a robot is stalled.
 
     Returns:
         ``(..., 2)`` [m/s] the filtered velocity.
@@ -451,14 +514,19 @@ def cbf_filter_velocity(u_nom, rel, desired, d, gamma) -> NDArray:
     from baselines.cbf import _daqp
 
     u_nom = np.asarray(u_nom, np.float64)
-    lead, arrays = _rows(u_nom, rel, desired, None, None)
+    lead, arrays = _rows(u_nom, rel, desired, obstacles, mask)
     out = arrays[0].copy()
-    rows, total = out.shape[0], arrays[1].shape[1]
+    rows, total = out.shape[0], arrays[1].shape[1] + arrays[3].shape[1]
     how = np.empty(rows, np.int64)
     a, b = np.empty((rows, total, 2)), np.empty((rows, total))
     no_fe = np.empty((rows, 0))
-    gains = (0.0, float(gamma), 1.0, 1.0, float(d), 1.0)
+    gains = (0.0, float(gamma), 1.0, 1.0, float(d), float(margin))
     _cbf(no_fe, *arrays[1:], gains, out, how, a, b)
     for r in np.flatnonzero(how == 3):
         out[r] = _daqp(arrays[0][r], a[r], b[r])[0]
+    if turn > 0.0 and total:
+        turned = np.empty_like(out)
+        _unstall(arrays[0], out, a, b, float(turn), float(stall), turned, how)
+        for r in np.flatnonzero(how == 3):
+            out[r] = _daqp(turned[r], a[r], b[r])[0]
     return out.reshape(lead + (2,))

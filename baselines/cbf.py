@@ -37,16 +37,18 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from baselines.geometry import normalise, separations
+from baselines.geometry import ACTIVE_TOL, normalise, separations
 from baselines.vector_field import check_gains, check_margin, obstacle_separations
 
 __all__ = [
     "CBFParams",
+    "all_constraints",
     "cbf_control",
     "cbf_constraints",
     "cbf_filter",
     "obstacle_constraints",
     "project_qp",
+    "unstall_nominal",
 ]
 
 _FEAS_TOL = 1e-12
@@ -268,17 +270,121 @@ def _daqp(
     return np.zeros(2), 4
 
 
+def all_constraints(
+    relative_positions: ArrayLike,
+    desired_relative_positions: ArrayLike,
+    d: float,
+    gamma: float,
+    obstacles: ArrayLike | None = None,
+    obstacle_mask: ArrayLike | None = None,
+    obstacle_margin: float = 0.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The pair constraints (:func:`cbf_constraints`), then the discs' ones.
+
+    Args:
+        relative_positions: ``(..., m, 2)`` [m] ``alpha_j - alpha_i``.
+        desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
+        d: [m] safety radius of the pairs.
+        gamma: [1/s] class-K gain.
+        obstacles: ``(..., K, 3)`` [m] observed discs, or ``None`` for none.
+        obstacle_mask: ``(..., K)`` their mask.
+        obstacle_margin: [m] clearance kept from a disc's edge.
+
+    Returns:
+        ``(a, b)`` of shapes ``(..., m + K, 2)`` and ``(..., m + K)``.
+    """
+    a, b = cbf_constraints(relative_positions, desired_relative_positions, d, gamma)
+    if obstacles is None:
+        return a, b
+    a_o, b_o = obstacle_constraints(obstacles, obstacle_mask, obstacle_margin, gamma)
+    lead = np.broadcast_shapes(a.shape[:-2], a_o.shape[:-2])
+    a = np.concatenate(
+        (
+            np.broadcast_to(a, lead + a.shape[-2:]),
+            np.broadcast_to(a_o, lead + a_o.shape[-2:]),
+        ),
+        -2,
+    )
+    b = np.concatenate(
+        (
+            np.broadcast_to(b, lead + b.shape[-1:]),
+            np.broadcast_to(b_o, lead + b_o.shape[-1:]),
+        ),
+        -1,
+    )
+    return a, b
+
+
+def unstall_nominal(
+    u_nom: ArrayLike,
+    u_safe: ArrayLike,
+    a: ArrayLike,
+    b: ArrayLike,
+    turn: float,
+    stall: float,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """A nominal turned along the blocking barriers where the filter stalls a robot.
+
+    A robot is stalled when the filter keeps less than ``stall`` of its nominal speed,
+    ``||u_safe|| < stall ||u_nom||`` (the nominal pushes into a barrier it cannot
+    cross: head on into a robot or a disc, or into a corner of two). Its new nominal is
+    ``u_nom + turn ||u_nom|| t``, with ``t`` the unit sum of the counter-clockwise
+    tangents ``(a_y, -a_x) / ||a||`` of the constraints active at ``u_safe``: the
+    robot circles what blocks it, counter-clockwise as the paper's focus ``R`` turns
+    (eq. (9)), so two robots that meet head on pass each other on the same side.
+    The tangent keeps every active barrier's value (``a^T t = 0``); filtering the new
+    nominal again keeps all of them.
+
+    Args:
+        u_nom: ``(..., 2)`` [m/s] the nominal velocities.
+        u_safe: ``(..., 2)`` [m/s] their filtered velocities.
+        a: ``(..., M, 2)`` the constraint normals.
+        b: ``(..., M)`` their bounds.
+        turn: [-] size of the tangential term as a multiple of ``||u_nom||``.
+        stall: [-] the kept fraction of the nominal speed below which a robot is
+            stalled.
+
+    Returns:
+        ``(u_turned, stalled)``: ``(..., 2)`` new nominals (``u_nom`` where not
+        stalled) and ``(...)`` the stalled robots.
+    """
+    u_nom = np.asarray(u_nom, np.float64)
+    u_safe = np.asarray(u_safe, np.float64)
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    speed = np.sqrt(np.einsum("...k,...k->...", u_nom, u_nom))
+    kept = np.sqrt(np.einsum("...k,...k->...", u_safe, u_safe))
+    gap = b - np.einsum("...mk,...k->...m", a, u_safe)
+    active = gap <= ACTIVE_TOL * (1.0 + np.abs(b))
+    norm = np.sqrt(np.einsum("...mk,...mk->...m", a, a))
+    weight = np.where(active, 1.0 / norm, 0.0)
+    tx = np.einsum("...m,...m->...", weight, a[..., 1])
+    ty = np.einsum("...m,...m->...", -weight, a[..., 0])
+    length = np.sqrt(tx * tx + ty * ty)
+    stalled = (speed > 0.0) & (kept < stall * speed) & (length > 0.0)
+    gain = np.where(stalled, turn * speed / np.where(length > 0.0, length, 1.0), 0.0)
+    turned = u_nom + gain[..., None] * np.stack((tx, ty), axis=-1)
+    return turned, stalled
+
+
 def cbf_filter(
     u_nom: ArrayLike,
     relative_positions: ArrayLike,
     desired_relative_positions: ArrayLike,
     d: float,
     gamma: float,
+    obstacles: ArrayLike | None = None,
+    obstacle_mask: ArrayLike | None = None,
     *,
+    obstacle_margin: float | None = None,
+    turn: float = 0.0,
+    stall: float = 0.0,
     reference: bool = False,
 ) -> NDArray[np.float64]:
-    """Minimally modify ``u_nom`` so every pair barrier ``h_ij >= 0`` is kept.
+    """Minimally modify ``u_nom`` so every pair and disc barrier is kept.
 
+    With ``turn > 0``, a robot the filter stalls gets a tangential nominal
+    (:func:`unstall_nominal`), filtered again: the barriers hold either way.
     Compiled (:func:`baselines._kernels.cbf_filter_velocity`, the same velocities
     to 1e-12) unless ``reference``.
 
@@ -289,19 +395,39 @@ def cbf_filter(
         desired_relative_positions: ``(..., m, 2)`` [m] ``c_ij``.
         d: [m] safety radius.
         gamma: [1/s] class-K gain.
-        reference: run :func:`project_qp` on :func:`cbf_constraints` (numpy).
+        obstacles: ``(..., K, 3)`` [m] observed discs, or ``None`` for none.
+        obstacle_mask: ``(..., K)`` their mask.
+        obstacle_margin: [m] clearance kept from a disc's edge; None takes ``d / 2``.
+        turn: [-] tangential term of :func:`unstall_nominal` (0: none).
+        stall: [-] kept speed fraction below which a robot is stalled.
+        reference: the numpy composition (:func:`all_constraints`,
+            :func:`project_qp`, :func:`unstall_nominal`).
 
     Returns:
         ``(..., 2)`` [m/s] the filtered velocity.
     """
+    margin = 0.5 * d if obstacle_margin is None else float(obstacle_margin)
     if not reference:
         from baselines._kernels import cbf_filter_velocity
 
         return cbf_filter_velocity(
-            u_nom, relative_positions, desired_relative_positions, d, gamma
-        )
-    a, b = cbf_constraints(relative_positions, desired_relative_positions, d, gamma)
-    return project_qp(u_nom, a, b)[0]
+            u_nom, relative_positions, desired_relative_positions, d, gamma,
+            obstacles, obstacle_mask, margin, turn, stall,
+        )  # fmt: skip
+    a, b = all_constraints(
+        relative_positions, desired_relative_positions, d, gamma,
+        obstacles, obstacle_mask, margin,
+    )  # fmt: skip
+    u = project_qp(u_nom, a, b)[0]
+    if turn <= 0.0:
+        return u
+    lead = u.shape[:-1]
+    a = np.broadcast_to(a, lead + a.shape[-2:])
+    b = np.broadcast_to(b, lead + b.shape[-1:])
+    turned, stalled = unstall_nominal(u_nom, u, a, b, turn, stall)
+    if np.any(stalled):
+        u[stalled] = project_qp(turned[stalled], a[stalled], b[stalled])[0]
+    return u
 
 
 def cbf_control(
@@ -345,14 +471,10 @@ def cbf_control(
     u_nom = normalise(
         params.k * np.asarray(formation_error, np.float64), params.mu, params.eps_n
     )
-    a, b = cbf_constraints(
-        relative_positions, desired_relative_positions, d + params.margin, params.gamma
-    )
-    if obstacles is not None:
-        margin = params.obstacle_margin or 0.5 * d
-        a_o, b_o = obstacle_constraints(obstacles, obstacle_mask, margin, params.gamma)
-        a = np.concatenate((np.broadcast_to(a, a_o.shape[:-2] + a.shape[-2:]), a_o), -2)
-        b = np.concatenate((np.broadcast_to(b, b_o.shape[:-1] + b.shape[-1:]), b_o), -1)
+    a, b = all_constraints(
+        relative_positions, desired_relative_positions, d + params.margin,
+        params.gamma, obstacles, obstacle_mask, params.obstacle_margin or 0.5 * d,
+    )  # fmt: skip
     u = project_qp(u_nom, a, b)[0]
     # Inside a circle the barrier asks for an escape speed that grows as 1 / r; keep its
     # direction but not more than mu (outside, the filter never exceeds ||u_nom|| < mu).

@@ -103,6 +103,7 @@ class LawController(BatchController):
                 "formation_error",
                 "relative_positions",
                 "desired_relative_positions",
+                "neighbour_mask",
             )
         }
         # Static obstacles, when the env observes them (formation_env.obstacles): the
@@ -176,6 +177,27 @@ class VectorFieldController(LawController):
         """See :func:`baselines.vector_field.vector_field_control`."""
         return vector_field_control(
             formation_error, rel, desired, self.law_params, self.d, **obstacles
+        )
+
+    def front_point_velocity(self, observations: np.ndarray) -> np.ndarray:
+        """Front-point velocities ``(..., n, 2)`` [m/s] from observations.
+
+        With ``degree_normalised`` the law also reads the ``neighbour_mask`` field.
+        """
+        if not self.law_params.degree_normalised:
+            return super().front_point_velocity(observations)
+        obs = np.asarray(observations)
+        world = {}
+        if "obstacles" in self._fields:
+            world = {k: self.field(obs, k) for k in ("obstacles", "obstacle_mask")}
+        return vector_field_control(
+            self.field(obs, "formation_error"),
+            self.field(obs, "relative_positions"),
+            self.field(obs, "desired_relative_positions"),
+            self.law_params,
+            self.d,
+            **world,
+            neighbour_mask=self.field(obs, "neighbour_mask"),
         )
 
 

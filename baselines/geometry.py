@@ -13,10 +13,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["COINCIDENT_FRACTION", "normalise", "separations"]
+__all__ = ["ACTIVE_TOL", "COINCIDENT_FRACTION", "normalise", "separations"]
 
 COINCIDENT_FRACTION = 1e-6
 """[-] Pairs closer than this fraction of the repulsion radius count as coincident."""
+ACTIVE_TOL = 1e-9
+"""[-] A barrier constraint ``a^T u <= b`` is active at ``u`` when
+``b - a^T u <= ACTIVE_TOL (1 + |b|)`` (the shield's deadlock resolution)."""
 
 
 def separations(

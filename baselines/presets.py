@@ -11,6 +11,9 @@ Presets (parameter dataclass in brackets):
   eps_n = 1e-4`` (VectorFieldParams).
 - ``vector_field_eps0``: Exp. 1, as above with ``epsilon = 0``; keeps the saddle
   (VectorFieldParams).
+- ``vector_field_normalised``: Exp. 2's gains with ``k`` divided by each robot's graph
+  degree (``degree_normalised=True``): the two-robot boundary condition for any degree
+  (``docs/paper_findings.md``, section 5) (VectorFieldParams).
 - ``khatib``: true gradient of eqs. (3) + (6), ``k = 0.2`` and Fig. 1's ``eta = 1000``
   rescaled to the task (KhatibParams).
 - ``khatib_printed``: as ``khatib`` with the repulsion printed in eq. (8).
@@ -38,12 +41,16 @@ __all__ = [
     "khatib_printed",
     "vector_field",
     "vector_field_eps0",
+    "vector_field_normalised",
 ]
 
 PRESETS: dict[str, Any] = {
     "vector_field": VectorFieldParams(k=0.2, eta=1.0, epsilon=6.0, mu=0.1, eps_n=1e-4),
     "vector_field_eps0": VectorFieldParams(
         k=0.2, eta=1.0, epsilon=0.0, mu=0.1, eps_n=1e-4
+    ),
+    "vector_field_normalised": VectorFieldParams(
+        k=0.2, eta=1.0, epsilon=6.0, mu=0.1, eps_n=1e-4, degree_normalised=True
     ),
     "khatib": KhatibParams(k=0.2, eta=1000.0, variant="gradient"),
     "khatib_printed": KhatibParams(k=0.2, eta=1000.0, variant="printed"),
@@ -80,6 +87,26 @@ def vector_field_eps0(env_or_task: Any, **params: Any) -> VectorFieldController:
     """
     p = make_params(VectorFieldParams, PRESETS["vector_field_eps0"], **params)
     return VectorFieldController(env_or_task, p, "vector_field_eps0")
+
+
+def vector_field_normalised(env_or_task: Any, **params: Any) -> VectorFieldController:
+    """The vector field of Exp. 2 with ``k`` divided by each robot's graph degree.
+
+    Each robot's attraction is its mean edge error times ``k`` instead of the sum, so
+    however many neighbours pull it, the repulsion's jump holds the circle ``r = d``
+    whenever ``k E <= eta epsilon d`` (``E``: the largest edge error), as for two
+    robots. On a two-robot team it is ``vector_field``.
+
+    Args:
+        env_or_task: env or ``TaskInfo``.
+        **params: overrides of :class:`~baselines.vector_field.VectorFieldParams`
+            fields.
+
+    Returns:
+        The controller.
+    """
+    p = make_params(VectorFieldParams, PRESETS["vector_field_normalised"], **params)
+    return VectorFieldController(env_or_task, p, "vector_field_normalised")
 
 
 def khatib(env_or_task: Any, **params: Any) -> KhatibController:

@@ -6,9 +6,21 @@ velocities ``u_i = u_max a_i`` and passes each through the barrier-certificate Q
 :func:`baselines.cbf.cbf_filter` (Wang, Ames and Egerstedt 2017): the smallest change
 of ``u_i`` such that, for every other robot ``j``,
 ``-2 (alpha_j - alpha_i)^T u_i <= (gamma / 2) (||alpha_j - alpha_i||^2 - d^2)``
-(each robot of a pair takes half of the pair's barrier condition). The filtered
-velocity is scaled back into the action box, direction kept, which keeps every
-constraint whose right-hand side is non-negative (the origin satisfies them).
+(each robot of a pair takes half of the pair's barrier condition), and for every
+observed obstacle disc (centre ``o``, radius ``rho``, which does not move, so the robot
+takes the whole condition) ``-2 (alpha_i - o)^T u_i <= gamma (||alpha_i - o||^2 -
+(rho + m_o)^2)``, as the ``cbf`` controller does. The filtered velocity is scaled back
+into the action box, direction kept, which keeps every constraint whose right-hand
+side is non-negative (the origin satisfies them).
+
+Deadlock resolution (:func:`baselines.cbf.unstall_nominal`): where the filter keeps
+less than ``stall`` of the inner controller's speed (the inner pushes into a barrier
+it cannot cross), the nominal gets a tangential term, ``turn ||u_nom||`` along the
+counter-clockwise tangents of the active barriers, and is filtered again. Like the
+paper's unstable focus (the jump ``epsilon`` of Prop. 2 makes robots slide around
+each other's circles, counter-clockwise), it turns a head-on stop into a pass on the
+same side; the barriers are kept as before, since the turned nominal goes through
+the same filter. No state and no randomness: same observations, same actions.
 
 What it guarantees, and under which dynamics:
 
@@ -28,9 +40,13 @@ What it guarantees, and under which dynamics:
   or wheel-acceleration limits (``dynamics="unicycle_accel"``) the applied velocity is
   not the filtered one; with ``action_type="unicycle"`` the shield does not apply
   (refused); on a k-nearest observation only the ``K`` observed robots are
-  constrained; and robots that start inside ``d`` are only kept from getting closer.
-  Collision-free is not live: like the ``cbf`` controller, a shielded controller can
-  deadlock, and the shield can undo what a learned policy relies on.
+  constrained, and only the ``K_obs`` nearest discs; and robots that start inside
+  ``d`` are only kept from getting closer. The deadlock resolution makes stops rarer,
+  not impossible (a robot boxed in on all sides stays), and the shield can undo what
+  a learned policy relies on.
+* **Discs**: a disc's barrier keeps the front point ``m_o`` (default ``d / 2``) off
+  its edge, which keeps the body off it when ``m_o >= body_radius + ell`` (0.066 m
+  for the default robot; ``d / 2`` is 0.1 m) under the same conditions as the pairs.
 """
 
 from __future__ import annotations
@@ -59,12 +75,19 @@ class ShieldController(BatchController):
         gamma: [1/s] class-K gain of the barriers (``gamma dt <= 1`` for the
             point-robot guarantee).
         margin: [m] added to ``d`` in the barriers (absorbs sampling on unicycles).
+        obstacle_margin: [m] ``m_o``: clearance kept between the front point and a
+            disc's edge; None takes ``d / 2`` (as ``cbf``).
+        turn: [-] tangential term for stalled robots, as a multiple of the inner
+            controller's speed (0: no deadlock resolution).
+        stall: [-] a robot is stalled when the filter keeps less than this fraction
+            of its inner controller's speed.
         name: label for tables (default ``shield:<inner>``).
         **inner_params: parameters of the inner controller, when given by name.
 
     Raises:
         ValueError: ``action_type="unicycle"`` (the shield filters front-point
-            velocities), or a negative ``margin`` / non-positive ``gamma``.
+            velocities), or a negative ``margin`` / ``turn``, a non-positive
+            ``gamma`` / ``obstacle_margin``, a ``stall`` outside ``[0, 1]``.
     """
 
     def __init__(
@@ -73,6 +96,9 @@ class ShieldController(BatchController):
         inner: str | BatchController = "ppo",
         gamma: float = 2.0,
         margin: float = 0.0,
+        obstacle_margin: float | None = None,
+        turn: float = 1.0,
+        stall: float = 0.25,
         name: str | None = None,
         **inner_params: Any,
     ) -> None:
@@ -83,13 +109,7 @@ class ShieldController(BatchController):
                 f"the shield filters front-point velocities; this env has "
                 f"action_type={task.action_type!r}; use action_type='front_point'"
             )
-        if not (np.isfinite(gamma) and gamma > 0) or not (
-            np.isfinite(margin) and margin >= 0
-        ):
-            raise ValueError(
-                f"gamma must be > 0 [1/s] and margin >= 0 [m], got gamma={gamma!r}, "
-                f"margin={margin!r}"
-            )
+        _check_gains(gamma, margin, obstacle_margin, turn, stall)
         if gamma * task.dt > 1.0:
             warnings.warn(
                 f"gamma * dt = {gamma * task.dt:.3g} > 1: the discrete-time barrier "
@@ -105,6 +125,8 @@ class ShieldController(BatchController):
         self.inner = inner
         self.gamma, self.margin = float(gamma), float(margin)
         self.d = float(task.d) + self.margin
+        self.obstacle_margin = float(obstacle_margin or 0.5 * task.d)
+        self.turn, self.stall = float(turn), float(stall)
         self.name = name or f"shield:{inner_name}"
         self.privileged = bool(getattr(inner, "privileged", False))
         self.params = {
@@ -112,6 +134,9 @@ class ShieldController(BatchController):
             "inner_params": dict(getattr(inner, "params", {}) or {}),
             "gamma": self.gamma,
             "margin": self.margin,
+            "obstacle_margin": self.obstacle_margin,
+            "turn": self.turn,
+            "stall": self.stall,
         }
         # The benchmark hashes a learned inner controller's model file.
         model = self.params["inner_params"].get("model")
@@ -135,6 +160,15 @@ class ShieldController(BatchController):
         rel = np.where(valid, rel, _FAR * self.task.d)
         return rel, layout.get(obs, "neighbour_desired").astype(np.float64)
 
+    def _discs(self, obs: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The observed discs ``(B, n, K, 3)`` [m] and their mask, or ``None``."""
+        if "obstacles" not in self.layout.slices:
+            return None, None
+        return (
+            self.layout.get(obs, "obstacles").astype(np.float64),
+            self.layout.get(obs, "obstacle_mask").astype(np.float64),
+        )
+
     def filter(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Filter actions ``(B, n, 2)`` for observations ``(B, n, obs_dim)``.
 
@@ -143,8 +177,13 @@ class ShieldController(BatchController):
         """
         u_max = self.task.u_max
         u = np.clip(np.asarray(actions, np.float64), -1.0, 1.0) * u_max
-        rel, desired = self._others(np.asarray(observations))
-        safe = cbf_filter(u, rel, desired, self.d, self.gamma) / u_max
+        obs = np.asarray(observations)
+        rel, desired = self._others(obs)
+        discs, mask = self._discs(obs)
+        safe = cbf_filter(
+            u, rel, desired, self.d, self.gamma, discs, mask,
+            obstacle_margin=self.obstacle_margin, turn=self.turn, stall=self.stall,
+        ) / u_max  # fmt: skip
         # Scale (never clip per component) back into the box: a scaled vector keeps
         # every half-plane constraint through the origin's side.
         scale = np.maximum(1.0, np.abs(safe).max(axis=-1, keepdims=True))
@@ -156,14 +195,43 @@ class ShieldController(BatchController):
         return self.filter(obs, self.inner.act_batch(obs))
 
 
+def _check_gains(
+    gamma: float,
+    margin: float,
+    obstacle_margin: float | None,
+    turn: float,
+    stall: float,
+) -> None:
+    """Refuse gains of the wrong sign or range, naming each and its fix."""
+    bad = []
+    if not (np.isfinite(gamma) and gamma > 0):
+        bad.append(f"gamma must be > 0 [1/s], got gamma={gamma!r}")
+    if not (np.isfinite(margin) and margin >= 0):
+        bad.append(f"margin must be >= 0 [m], got margin={margin!r}")
+    if obstacle_margin is not None and not (
+        np.isfinite(obstacle_margin) and obstacle_margin > 0
+    ):
+        bad.append(
+            f"obstacle_margin must be > 0 [m] or None (d / 2), got "
+            f"obstacle_margin={obstacle_margin!r}"
+        )
+    if not (np.isfinite(turn) and turn >= 0):
+        bad.append(f"turn must be >= 0 (0: no deadlock resolution), got turn={turn!r}")
+    if not (np.isfinite(stall) and 0 <= stall <= 1):
+        bad.append(f"stall must lie in [0, 1], got stall={stall!r}")
+    if bad:
+        raise ValueError("; ".join(bad))
+
+
 def shield(env_or_task: Any, inner: str = "ppo", **params: Any) -> ShieldController:
     """The ``shield`` preset: ``load_controller("shield:<inner>", env)`` builds it.
 
     Args:
         env_or_task: an env of ``formation_env`` or its ``TaskInfo``.
         inner: the inner controller's registered name.
-        **params: ``gamma``, ``margin``, ``name`` of :class:`ShieldController`, and
-            the inner controller's parameters.
+        **params: ``gamma``, ``margin``, ``obstacle_margin``, ``turn``, ``stall``,
+            ``name`` of :class:`ShieldController`, and the inner controller's
+            parameters.
     """
     return ShieldController(get_task(env_or_task), inner, **params)
 

@@ -47,6 +47,7 @@ __all__ = [
     "obstacle_field",
     "obstacle_separations",
     "composite_field",
+    "degree_gain",
     "repulsion_scale",
     "repulsive_field",
     "vector_field_control",
@@ -79,6 +80,10 @@ class VectorFieldParams:
     """[-] epsilon_o: jump of ``V_o`` on an obstacle's circle ``D = rho + margin``."""
     obstacle_margin: float | None = None
     """[m] margin: repulsion reach beyond an obstacle's edge; None takes ``d / 2``."""
+    degree_normalised: bool = False
+    """[-] k divided by each robot's graph degree ``m_i`` (its attraction is then the mean
+    edge error, not the sum): the n-robot boundary condition becomes the two-robot
+    one, ``k E <= eta epsilon d`` (``docs/paper_findings.md``, section 5)."""
 
     def __post_init__(self) -> None:
         check_gains(
@@ -87,6 +92,11 @@ class VectorFieldParams:
             non_negative=("epsilon", "epsilon_obstacle"),
         )
         check_margin(self)
+        if not isinstance(self.degree_normalised, (bool, np.bool_)):
+            raise ValueError(
+                f"degree_normalised must be True or False, got degree_normalised = "
+                f"{self.degree_normalised!r}"
+            )
 
 
 _WHY = {
@@ -270,6 +280,35 @@ def repulsive_field(
     return np.einsum("...m,...mk->...k", scale, e @ FOCUS.T)
 
 
+def degree_gain(
+    k: float, neighbour_mask: ArrayLike | None, degree_normalised: bool
+) -> float | NDArray[np.float64]:
+    """The attraction gain of each robot: ``k``, or ``k / m_i`` when degree-normalised.
+
+    Args:
+        k: [1/s] the law's ``k``.
+        neighbour_mask: ``(..., m)`` 1 for graph neighbours (the observation's
+            ``neighbour_mask``); needed only when ``degree_normalised``.
+        degree_normalised: divide ``k`` by the degree ``m_i = sum_j mask_ij``.
+
+    Returns:
+        ``k`` (a float), or ``(..., 1)`` [1/s] ``k / max(m_i, 1)`` (a robot without
+        neighbours has ``phi_i = 0``: any gain gives no attraction).
+
+    Raises:
+        ValueError: ``degree_normalised`` without a ``neighbour_mask``.
+    """
+    if not degree_normalised:
+        return k
+    if neighbour_mask is None:
+        raise ValueError(
+            "degree_normalised=True divides k by each robot's graph degree: pass "
+            "neighbour_mask (the observation's neighbour_mask field)"
+        )
+    degree = np.sum(np.asarray(neighbour_mask, np.float64), axis=-1)
+    return (k / np.maximum(degree, 1.0))[..., None]
+
+
 def composite_field(
     formation_error: ArrayLike,
     relative_positions: ArrayLike,
@@ -278,8 +317,12 @@ def composite_field(
     d: float,
     obstacles: ArrayLike | None = None,
     obstacle_mask: ArrayLike | None = None,
+    neighbour_mask: ArrayLike | None = None,
 ) -> NDArray[np.float64]:
     """Composite field ``F_i = k phi_i + eta beta_i`` of eq. (10), before normalisation.
+
+    With ``params.degree_normalised`` the attraction is ``(k / m_i) phi_i``
+    (:func:`degree_gain`).
 
     Args:
         formation_error: ``(..., 2)`` [m] ``phi_i`` (:func:`attractive_field`; the env's
@@ -292,6 +335,7 @@ def composite_field(
             resolves it).
         obstacles: ``(..., K, 3)`` [m] observed discs, or ``None`` for none.
         obstacle_mask: ``(..., K)`` their mask.
+        neighbour_mask: ``(..., m)`` graph neighbours (for ``degree_normalised``).
 
     Returns:
         ``(..., 2)`` [m/s] ``F_i``.
@@ -299,7 +343,8 @@ def composite_field(
     beta = repulsive_field(
         relative_positions, desired_relative_positions, d, params.epsilon
     )
-    f = params.k * np.asarray(formation_error, np.float64) + params.eta * beta
+    k = degree_gain(params.k, neighbour_mask, params.degree_normalised)
+    f = k * np.asarray(formation_error, np.float64) + params.eta * beta
     if obstacles is not None:
         margin = params.obstacle_margin or 0.5 * d
         f = f + params.eta_obstacle * obstacle_field(
@@ -316,6 +361,7 @@ def vector_field_control(
     d: float,
     obstacles: ArrayLike | None = None,
     obstacle_mask: ArrayLike | None = None,
+    neighbour_mask: ArrayLike | None = None,
     *,
     reference: bool = False,
 ) -> NDArray[np.float64]:
@@ -333,6 +379,8 @@ def vector_field_control(
         d: [m] repulsion radius.
         obstacles: ``(..., K, 3)`` [m] observed discs, or ``None`` for none.
         obstacle_mask: ``(..., K)`` their mask.
+        neighbour_mask: ``(..., m)`` 1 for graph neighbours; needed only with
+            ``params.degree_normalised`` (:func:`degree_gain`).
         reference: evaluate the numpy composition (:func:`composite_field`, then
             :func:`~baselines.geometry.normalise`) instead of the compiled kernel.
 
@@ -344,7 +392,7 @@ def vector_field_control(
 
         return vector_field_velocity(
             formation_error, relative_positions, desired_relative_positions,
-            params, d, obstacles, obstacle_mask,
+            params, d, obstacles, obstacle_mask, neighbour_mask,
         )  # fmt: skip
     f = composite_field(
         formation_error,
@@ -354,5 +402,6 @@ def vector_field_control(
         d,
         obstacles,
         obstacle_mask,
+        neighbour_mask,
     )
     return normalise(f, params.mu, params.eps_n)

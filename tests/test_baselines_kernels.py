@@ -174,3 +174,88 @@ def test_shield_filter_kernel_on_real_observations(kwargs):
         slow = cbf_filter(u, rel, desired, shield.d, shield.gamma, reference=True)
         np.testing.assert_allclose(fast, slow, rtol=0, atol=TOL)
         obs, *_ = env.step(shield.filter(obs, u / env.task.u_max))
+
+
+@pytest.mark.parametrize("turn, stall", [(1.0, 0.25), (0.5, 0.9)])
+def test_shield_filter_with_discs_and_turn_equals_reference(turn, stall):
+    from baselines.cbf import all_constraints, cbf_filter, project_qp, unstall_nominal
+
+    rng = np.random.default_rng(9)
+    stalled_rows = 0
+    for m in (1, 3, 9):
+        inputs = _random_inputs(rng, 300, m, 4)
+        u = rng.uniform(-0.2, 0.2, size=(300, 2))
+        world = (inputs["obstacles"], inputs["mask"])
+        kw = dict(obstacle_margin=0.07, turn=turn, stall=stall)
+        fast = cbf_filter(u, inputs["rel"], inputs["desired"], D, 2.0, *world, **kw)
+        slow = cbf_filter(
+            u, inputs["rel"], inputs["desired"], D, 2.0, *world, **kw, reference=True
+        )
+        np.testing.assert_allclose(fast, slow, rtol=0, atol=TOL)
+        a, b = all_constraints(inputs["rel"], inputs["desired"], D, 2.0, *world, 0.07)
+        stalled = unstall_nominal(u, project_qp(u, a, b)[0], a, b, turn, stall)[1]
+        stalled_rows += int(stalled.sum())
+        # The turned rows still keep every constraint.
+        slack = np.einsum("pmk,pk->pm", a, fast) - b
+        feasible = np.all(b >= 0, axis=-1)
+        assert np.all(slack[feasible] <= 1e-9 * (1 + np.abs(b[feasible])))
+    assert stalled_rows > 20  # the deadlock resolution is exercised
+
+
+def test_degree_normalised_kernel_equals_reference():
+    rng = np.random.default_rng(10)
+    params = VectorFieldParams(degree_normalised=True)
+    for m in (1, 2, 9):
+        inputs = _random_inputs(rng, 300, m, 4)
+        graph = (rng.uniform(size=(300, m)) > 0.4).astype(np.float64)
+        graph[::10] = 0.0  # a robot without graph neighbours
+        args = (inputs["fe"], inputs["rel"], inputs["desired"], params, D)
+        world = (inputs["obstacles"], inputs["mask"])
+        fast = vector_field_control(*args, *world, neighbour_mask=graph)
+        slow = vector_field_control(*args, *world, neighbour_mask=graph, reference=True)
+        np.testing.assert_allclose(fast, slow, rtol=0, atol=TOL)
+        plain = vector_field_control(*args[:3], VectorFieldParams(), D, *world)
+        # Degree 1 leaves k as it is; larger degrees change the law.
+        np.testing.assert_array_equal((fast == plain).all(-1), graph.sum(-1) <= 1)
+    with pytest.raises(ValueError, match="pass neighbour_mask"):
+        vector_field_control(*args)
+
+
+@pytest.mark.parametrize("scenario", ["crowd30", "obstacle_field", "triangle"])
+def test_degree_normalised_controller_on_real_observations(scenario):
+    env = formation_env.vector_env(3, scenario=scenario)
+    controller = formation_env.load_controller("vector_field_normalised", env)
+    assert controller.law_params.degree_normalised
+    obs, _ = env.reset(seed=2)
+    for _ in range(30):
+        graph = controller.field(obs, "neighbour_mask")
+        fe = controller.field(obs, "formation_error")
+        rel = controller.field(obs, "relative_positions")
+        des = controller.field(obs, "desired_relative_positions")
+        world = {}
+        if "obstacles" in controller._fields:
+            world = {
+                k: controller.field(obs, k) for k in ("obstacles", "obstacle_mask")
+            }
+        slow = vector_field_control(
+            fe, rel, des, controller.law_params, controller.d, **world,
+            neighbour_mask=graph, reference=True,
+        )  # fmt: skip
+        np.testing.assert_allclose(
+            controller.front_point_velocity(obs), slow, rtol=0, atol=TOL
+        )
+        obs, *_ = env.step(controller.act_batch(obs))
+
+
+def test_degree_normalised_same_seed_same_actions():
+    def actions():
+        env = formation_env.vector_env(2, scenario="crowd10")
+        controller = formation_env.load_controller("vector_field_normalised", env)
+        obs, _ = env.reset(seed=5)
+        out = []
+        for _ in range(40):
+            out.append(controller.act_batch(obs))
+            obs, *_ = env.step(out[-1])
+        return np.stack(out)
+
+    np.testing.assert_array_equal(actions(), actions())

@@ -87,3 +87,115 @@ def test_unicycle_actions_refused():
     env = formation_env.vector_env(1, scenario="pair", action_type="unicycle")
     with pytest.raises(ValueError, match="front-point"):
         ShieldController(env, "vector_field")
+
+
+class _Kamikaze(BatchController):
+    """Adversarial inner controller: every robot at full speed into its nearest disc."""
+
+    name = "kamikaze"
+
+    def act_batch(self, observations):
+        centre = self.layout.get(observations, "obstacles")[..., 0, :2]
+        norm = np.linalg.norm(centre, axis=-1, keepdims=True)
+        return (centre / np.maximum(norm, 1e-12)).astype(np.float32)
+
+
+class _Straight(BatchController):
+    """Full speed straight at the formation slot (``phi_i``): head on in ``swap``."""
+
+    name = "straight"
+
+    def act_batch(self, observations):
+        phi = self.layout.get(observations, "formation_error")
+        norm = np.linalg.norm(phi, axis=-1, keepdims=True)
+        return (phi / np.maximum(norm, 0.02)).astype(np.float32)
+
+
+def _worst_clearance(env, controller, steps, seed):
+    """Least obstacle clearance / d over the run, and whether any body hit a disc."""
+    obs, infos = env.reset(seed=seed)
+    start = float(np.min(infos["obstacle_clearance_ratio"]))
+    worst, hit = start, bool(np.any(infos["obstacle_collision"]))
+    for _ in range(steps):
+        obs, _, _, _, infos = env.step(controller.act_batch(obs))
+        worst = min(worst, float(np.min(infos["obstacle_clearance_ratio"])))
+        hit = hit or bool(np.any(infos["obstacle_collision"]))
+    return start, worst, hit
+
+
+@pytest.mark.parametrize("scenario", ["obstacle_field", "corridor"])
+@pytest.mark.parametrize("dynamics", ["point", "unicycle"])
+@pytest.mark.parametrize("inner", [_Kamikaze, _Rush, _Straight])
+def test_the_shield_never_touches_a_disc(scenario, dynamics, inner):
+    kwargs = dict(scenario=scenario, dynamics=dynamics, terminate_on_collision=False)
+    env = formation_env.vector_env(4, **kwargs)
+    if inner is _Kamikaze:  # the inner controller alone does hit the discs
+        assert _worst_clearance(env, inner(env), 800, seed=1)[2]
+    shield = ShieldController(env, inner(env))
+    assert shield.obstacle_margin == pytest.approx(0.5 * env.task.d)
+    for seed in (1, 2, 3):
+        start, worst, hit = _worst_clearance(env, shield, 300, seed)
+        assert not hit
+        if dynamics == "point":
+            # The disc barrier keeps the front point d / 2 off every edge (or, from a
+            # start closer than that, no closer than it started).
+            assert worst >= min(start, 0.5) - 1e-9
+
+
+@pytest.mark.parametrize("scenario", ["obstacle_field", "corridor"])
+def test_point_robots_keep_d_among_discs(scenario):
+    env = formation_env.vector_env(
+        4, scenario=scenario, dynamics="point", terminate_on_collision=False
+    )
+    assert _min_ratio(env, ShieldController(env, _Rush(env)), 300) >= 1.0 - 1e-9
+
+
+def _final_error(env, controller, steps):
+    obs, _ = env.reset(seed=0)
+    for _ in range(steps):
+        obs, _, _, _, infos = env.step(controller.act_batch(obs))
+    return float(np.max(infos["formation_error"]))
+
+
+def test_the_turn_resolves_the_head_on_deadlock():
+    env = formation_env.vector_env(
+        2, scenario="swap", dynamics="point", terminate_on_collision=False
+    )
+    d = env.task.d
+    stuck = ShieldController(env, _Straight(env), turn=0.0)
+    assert _final_error(env, stuck, 600) > d  # the bare barrier stops them head on
+    # Turned, they circle each other counter-clockwise and pass (in about 15 s).
+    assert _min_ratio(env, ShieldController(env, _Straight(env)), 1800) >= 1.0 - 1e-9
+    assert _final_error(env, ShieldController(env, _Straight(env)), 1800) < 0.05 * d
+
+
+@pytest.mark.parametrize("name", ["shield:vector_field", "shield:khatib"])
+def test_same_seed_same_actions(name):
+    def actions():
+        env = formation_env.vector_env(3, scenario="obstacle_field")
+        controller = load_controller(name, env)
+        obs, _ = env.reset(seed=7)
+        controller.reset(seed=7)
+        out = []
+        for _ in range(60):
+            act = controller.act_batch(obs)
+            out.append(act)
+            obs, *_ = env.step(act)
+        return np.stack(out)
+
+    np.testing.assert_array_equal(actions(), actions())
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(turn=-1.0), "turn must be >= 0"),
+        (dict(stall=1.5), r"stall must lie in \[0, 1\]"),
+        (dict(obstacle_margin=0.0), "obstacle_margin must be > 0"),
+        (dict(gamma=0.0), "gamma must be > 0"),
+    ],
+)
+def test_bad_gains_are_refused(kwargs, match):
+    env = formation_env.vector_env(1, scenario="triangle")
+    with pytest.raises(ValueError, match=match):
+        ShieldController(env, "vector_field", **kwargs)
