@@ -14,6 +14,7 @@ from baselines.paper.n_robot import (
     holds_at_boundary,
     penetration_radius,
     radial_margin,
+    worst_pull,
 )
 from baselines.vector_field import VectorFieldParams, composite_field
 
@@ -84,3 +85,54 @@ def test_bad_gains_are_refused():
         radial_margin(0.1, -1.0, 1.0, 6.0, 0.2, 1.0)
     with pytest.raises(ValueError, match="r must lie"):
         radial_margin(0.3, 1.0, 1.0, 6.0, 0.2, 1.0)
+
+
+def _outward_with_degree(r, k, eta, epsilon, d, degree, edge_error, normalised):
+    """Outward radial component of the real field with ``degree`` graph neighbours,
+    each with the edge error ``E`` along the line to robot ``l`` at distance ``r``."""
+    u = np.array([1.0, 0.0])
+    far = 5.0 * d * np.stack([np.zeros(degree), np.ones(degree)], axis=-1)
+    rel = np.concatenate([(r * u)[None], far + np.arange(degree)[:, None] * d])
+    desired = rel - edge_error * u  # every graph edge errs by E towards l
+    desired[0] = (d, 0.0)
+    mask = np.r_[0.0, np.ones(degree)]  # l itself is not a graph neighbour
+    phi = ((rel - desired) * mask[:, None]).sum(axis=0)  # = degree E u
+    params = VectorFieldParams(
+        k=k, eta=eta, epsilon=epsilon, degree_normalised=normalised
+    )
+    f = composite_field(phi, rel, desired, params, d, neighbour_mask=mask)
+    return float(-(f @ u))
+
+
+@pytest.mark.parametrize("normalised", [False, True])
+def test_the_degree_bound_is_the_law_s(normalised):
+    rng = np.random.default_rng(11)
+    for _ in range(100):
+        k, eta = rng.uniform(0.05, 2.0, 2)
+        epsilon, d = rng.uniform(0.0, 10.0), rng.uniform(0.05, 1.0)
+        r = rng.uniform(0.05, 1.0) * d
+        degree, edge_error = int(rng.integers(1, 12)), rng.uniform(0.0, 3.0) * d
+        law = _outward_with_degree(r, k, eta, epsilon, d, degree, edge_error, normalised)
+        pull = worst_pull(degree, edge_error, normalised)
+        bound = radial_margin(r, k, eta, epsilon, d, pull)
+        assert law == pytest.approx(bound, rel=1e-9, abs=1e-12)
+
+
+def test_degree_normalisation_recovers_the_two_robot_condition():
+    # The crowd30 gains and an edge error of 1.5 m: m* = 4 without normalisation.
+    k, eta, epsilon, d, e = 0.2, 1.0, 6.0, 0.2, 1.5
+    m_star = critical_degree(k, eta, epsilon, d, e)
+    assert m_star == pytest.approx(4.0)
+    on_circle = d * (1 - 1e-12)
+    for degree in range(1, 41):
+        plain = _outward_with_degree(on_circle, k, eta, epsilon, d, degree, e, False)
+        normalised = _outward_with_degree(on_circle, k, eta, epsilon, d, degree, e, True)
+        assert (plain > 0) == (degree < m_star)  # the sum breaks through above m*
+        assert normalised > 0  # the mean holds the circle at every degree
+    assert critical_degree(k, eta, epsilon, d, e, degree_normalised=True) == math.inf
+    # ... as long as the two-robot condition k E <= eta epsilon d holds.
+    too_far = 1.01 * eta * epsilon * d / k
+    assert critical_degree(k, eta, epsilon, d, too_far, degree_normalised=True) == 0
+    assert _outward_with_degree(on_circle, k, eta, epsilon, d, 3, too_far, True) < 0
+    with pytest.raises(ValueError, match="degree must be >= 1"):
+        worst_pull(0, 1.0)

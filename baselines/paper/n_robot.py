@@ -29,9 +29,11 @@ direction, so it changes no sign. Hence:
   ``r*`` of ``eta h(r) = k A`` below ``r_b`` (:func:`penetration_radius`): the
   deepest it goes under a constant pull. Bodies touch when ``r*`` falls below the
   front-point distance at which they can overlap.
-* **Degree normalisation** (``k / m_i``) bounds the pull by ``k E`` whatever the
-  degree, so the boundary condition becomes ``k E <= eta epsilon d``: the two-robot
-  condition.
+* **Degree normalisation** (``k / m_i``, ``VectorFieldParams(degree_normalised=True)``,
+  the ``vector_field_normalised`` preset) bounds the pull by ``k E`` whatever the
+  degree (:func:`worst_pull`), so the boundary condition becomes
+  ``k E <= eta epsilon d``: the two-robot condition, for every degree
+  (:func:`critical_degree` with ``degree_normalised``).
 
 ``docs/paper_findings.md``, section 5, gives the numbers for the
 standard suite; ``tests/test_n_robot.py`` checks every statement against the law
@@ -43,6 +45,7 @@ from __future__ import annotations
 import math
 
 __all__ = [
+    "worst_pull",
     "radial_margin",
     "holds_at_boundary",
     "epsilon_needed",
@@ -94,21 +97,53 @@ def epsilon_needed(k: float, eta: float, d: float, pull: float) -> float:
     return k * pull / (eta * d)
 
 
+def worst_pull(degree: int, edge_error: float, degree_normalised: bool = False) -> float:
+    """[m] ``A``: the attraction of ``degree`` aligned edge errors ``E``, as ``k`` sees it.
+
+    Args:
+        degree: ``m_i``, the robot's graph neighbours (``>= 1``).
+        edge_error: [m] ``E``, the error of each edge.
+        degree_normalised: the law divides ``k`` by ``m_i``.
+
+    Returns:
+        ``m E``, or ``E`` when degree-normalised (``(k / m) m E = k E``).
+    """
+    if degree < 1 or edge_error < 0.0:
+        raise ValueError(
+            f"degree must be >= 1 and edge_error >= 0, got degree={degree!r}, "
+            f"edge_error={edge_error!r}"
+        )
+    return float(edge_error) if degree_normalised else degree * float(edge_error)
+
+
 def critical_degree(
-    k: float, eta: float, epsilon: float, d: float, edge_error: float
+    k: float,
+    eta: float,
+    epsilon: float,
+    d: float,
+    edge_error: float,
+    degree_normalised: bool = False,
 ) -> float:
     """Graph degree ``m*`` above which ``m`` aligned edge errors break through ``d``.
 
     Args:
-        k, eta, epsilon, d: as in :func:`radial_margin`.
+        k: [1/s] attraction gain.
+        eta: [1/s] repulsion gain.
+        epsilon: [-] the jump of Prop. 2.
+        d: [m] repulsion radius.
         edge_error: [m] ``E``: the error of each edge (the pull is ``m E``).
+        degree_normalised: the law divides ``k`` by the degree: the pull is ``E``
+            for every degree, so the circle holds for all of them or for none.
 
     Returns:
-        ``eta epsilon d / (k E)`` (``inf`` for ``E = 0``).
+        ``eta epsilon d / (k E)`` (``inf`` for ``E = 0``); degree-normalised,
+        ``inf`` when ``k E <= eta epsilon d`` and ``0`` otherwise.
     """
     _check(k, eta, epsilon, d)
     if edge_error <= 0.0:
         return math.inf
+    if degree_normalised:
+        return math.inf if holds_at_boundary(k, eta, epsilon, d, edge_error) else 0.0
     return eta * epsilon * d / (k * edge_error)
 
 
