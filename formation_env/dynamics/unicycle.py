@@ -30,6 +30,7 @@ from formation_env.dynamics._common import (
 from formation_env.dynamics.base import Dynamics, register_dynamics
 from formation_env.dynamics.params import MAX_RATE, param, param_fields
 from formation_env.dynamics.point import PointParams
+from formation_env.kinematics import INTEGRATORS
 from formation_env.scenarios import MAX_LENGTH
 
 __all__ = ["Unicycle", "UnicycleParams", "PACKED"]
@@ -173,8 +174,6 @@ class UnicycleParams(PointParams):
 
     def pack(self, *, dt: float, action_type: str, integrator: str) -> np.ndarray:
         """The vector of :data:`PACKED` (``dt`` [s]; the rest in the fields' units)."""
-        from formation_env.kinematics import INTEGRATORS
-
         front_point = action_type == "front_point"
         values = {
             **{name: getattr(self, name) for name in param_fields(type(self))},
