@@ -335,6 +335,18 @@ class FormationCore(ResetMixin, GuardMixin):
             raise RuntimeError("call reset() before step()")
         return self._step_valid(self.validate_actions(actions))
 
+    def step_checked(self, actions: np.ndarray) -> StepResult:
+        """:meth:`step_result` for actions a shell has checked already (no second check).
+
+        Args:
+            actions: float64 ``(num_envs, n, 2)`` C-contiguous finite actions, or
+                ``(num_envs, n)`` action indices with ``continuous_actions=False``
+                (mapped to their actions here).
+        """
+        if not self.task.continuous_actions:
+            actions = to_continuous(actions, self.num_envs, self.n_agents)
+        return self._step_valid(actions)
+
     def _step_valid(self, arr: np.ndarray) -> StepResult:
         """:meth:`step_result` for actions :meth:`validate_actions` returned."""
         if self._needs_reset:
@@ -443,7 +455,7 @@ class FormationCore(ResetMixin, GuardMixin):
             front_points=self._rs[..., R_ALPHA : R_ALPHA + 2], actions=actions,
             commands=self._rs[..., R_U : R_U + 2],
             applied=self._rs[..., R_APPLIED : R_APPLIED + 4],
-            metrics=self._step_infos(), t=self.t,
+            infos=self._step_infos, t=self.t,
         )  # fmt: skip
 
     def _apply_hooks(

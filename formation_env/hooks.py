@@ -18,7 +18,8 @@ Metrics are not hooks: they go in the registry (``formation_env.metrics``).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -49,7 +50,8 @@ class StepView:
         commands: ``(B, n, 2)`` commanded front-point velocity ``u`` [m/s].
         applied: ``(B, n, 4)`` applied ``[v, omega, right, left]`` [m/s, rad/s,
             rad/s, rad/s].
-        metrics: the step's info arrays (``formation_error``, ``min_distance``, ...).
+        metrics: the step's info arrays (``formation_error``, ``min_distance``, ...),
+            built on first access (a hook that does not read them pays nothing).
         t: ``(B,)`` steps taken in the current episode.
     """
 
@@ -60,8 +62,13 @@ class StepView:
     actions: np.ndarray | None
     commands: np.ndarray
     applied: np.ndarray
-    metrics: dict[str, np.ndarray]
+    infos: Callable[[], dict[str, np.ndarray]] = field(repr=False)
     t: np.ndarray
+
+    @cached_property
+    def metrics(self) -> dict[str, np.ndarray]:
+        """The step's info arrays, made by ``infos()`` once per view."""
+        return self.infos()
 
 
 class TaskHooks:

@@ -42,6 +42,7 @@ __all__ = [
     "team_numbers",
     "agent_lists",
     "agent_rows",
+    "robot_infos",
     "EpisodeField",
     "EPISODE_FIELDS",
     "EPISODE_KEYS",
@@ -166,6 +167,29 @@ def agent_rows(agent_out_b: list[list[float]]) -> list[dict[str, Any]]:
         {key: (row[c] != 0.0) if flag else row[c] for key, c, flag in _AGENT_KEYS_FLAGS}
         for row in agent_out_b
     ]
+
+
+def robot_infos(
+    team: dict[str, Any], agents: tuple[str, ...], agent_out_b: list[list[float]]
+) -> dict[str, dict[str, Any]]:
+    """One info dict per robot: a copy of ``team`` plus the robot's own quantities.
+
+    Args:
+        team: the team's flat info (Python numbers).
+        agents: the robots' names, in robot order.
+        agent_out_b: ``agent_out[b].tolist()`` (robot-major).
+
+    Each robot gets its own dict (PettingZoo's callers may keep or change theirs); the
+    robot's keys are written straight into the copy, without a dict per robot
+    in between (a third of a 30-robot step went to that).
+    """
+    out = {}
+    for agent, row in zip(agents, agent_out_b, strict=True):
+        info = team.copy()
+        for key, column, flag in _AGENT_KEYS_FLAGS:
+            info[key] = (row[column] != 0.0) if flag else row[column]
+        out[agent] = info
+    return out
 
 
 def agent_lists(agent_rows: list[list[float]]) -> dict[str, list]:

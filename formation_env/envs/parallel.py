@@ -24,6 +24,7 @@ from pettingzoo.utils import conversions, wrappers
 from formation_env.actions import action_shape, robot_action_space, to_continuous
 from formation_env.config import real_array
 from formation_env.envs._shell import SingleTeamShell
+from formation_env.schema import robot_infos
 
 __all__ = ["FormationParallelEnv", "FormationAECEnv", "parallel_env", "env", "raw_env"]
 
@@ -115,6 +116,7 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
             a: robot_action_space(self.task) for a in self.possible_agents
         }
         self._action_shape = action_shape(self.task)
+        self._prechecked = False  # FormationAECEnv's step: the actions are checked
         width = 2 if self.task.dynamics == "point" else 3
         self.state_space = spaces.Box(-np.inf, np.inf, (n * width,), np.float32)
 
@@ -186,7 +188,11 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
         if joint is None or joint.shape != (len(agents), *self._action_shape):
             for agent in agents:
                 _check_agent_action(agent, actions[agent], self._action_shape)
-        result = self._core.step_result(joint[None])
+        if self._prechecked:
+            # The AEC env checked each robot's action as it arrived: no second check.
+            result = self._core.step_checked(joint[None])
+        else:
+            result = self._core.step_result(joint[None])  # the one check
         obs_d = self._split(result.obs[0])
         rew_d = dict(zip(agents, result.rewards[0].tolist(), strict=True))
         done_term = bool(result.terminated[0])
@@ -207,12 +213,7 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
     def _agent_infos(self, result: Any) -> dict[str, dict]:
         # Flat and numeric, the same keys from reset on (formation_env.envs.infos).
         team = self._team_info(result)
-        out = {}
-        for agent, own in zip(self.possible_agents, result.robots(0), strict=True):
-            info = team.copy()  # one copy per robot: callers may keep or change theirs
-            info.update(own)
-            out[agent] = info
-        return out
+        return robot_infos(team, self.possible_agents, result.agent_out[0].tolist())
 
 
 def parallel_env(**kwargs: Any) -> FormationParallelEnv:
@@ -255,6 +256,7 @@ class FormationAECEnv(conversions.parallel_to_aec_wrapper):
             super().step(action)
             return
         previous = self._actions.get(agent)
+        self.env._prechecked = True  # every buffered action passed the check above
         try:
             super().step(action)
         except Exception:
@@ -262,6 +264,8 @@ class FormationAECEnv(conversions.parallel_to_aec_wrapper):
             # too, so the robot can act again.
             self._actions[agent] = previous
             raise
+        finally:
+            self.env._prechecked = False
 
 
 def _check_agent_action(agent: str, action: Any, shape: tuple = (2,)) -> None:
