@@ -68,6 +68,9 @@ import numpy as np  # noqa: E402
 
 import formation_env  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module below
+import speed_profile  # noqa: E402
+
 PARALLEL_N = (3, 10, 30)
 VECTOR_N = (3, 10, 30)
 VECTOR_BATCH = (1, 64, 1024, 8192)
@@ -403,7 +406,8 @@ def section_vector(
 
     Returns:
         One row per (N, B): ``formation_env``, ``vmas`` (agent-steps/s or None),
-        ``note``.
+        ``note``, and ``breakdown``: where a formation_env step's time goes
+        (:func:`speed_profile.step_breakdown`, µs per step).
     """
     if vmas:
         import torch
@@ -423,9 +427,11 @@ def section_vector(
             best = _interleave(sides, rounds, seconds, min_steps=3)
             for key in ("formation_env", "vmas"):
                 row[key] = best[key] * batch * n if key in best else None
-            rows.append(row)
             del sides
             gc.collect()
+            steps = 3 if seconds == 0 else None  # the tests' tiny runs
+            row["breakdown"] = speed_profile.step_breakdown(batch, n, steps, SEED)
+            rows.append(row)
             _log(f"[b vector] N={n} B={batch}: {row}")
     return rows
 
@@ -915,6 +921,31 @@ def _md_vector(rows: list[dict[str, Any]], collide: bool) -> list[str]:
     return out
 
 
+def _md_breakdown(rows: list[dict[str, Any]]) -> list[str]:
+    rows = [r for r in rows if r.get("breakdown")]
+    if not rows:
+        return []
+    names = speed_profile.PARTS
+    out = [
+        "",
+        "(b) where a `vector_env` step's time goes, µs per step (compiled kernels as "
+        "profiled, infos and Python the rest of the plain step time):",
+        "",
+        "| N | B | step | " + " | ".join(names) + " | kernels' share |",
+        "|---:|---:|---:|" + "---:|" * len(names) + "---:|",
+    ]
+    for r in rows:
+        part = r["breakdown"]
+        compiled = part["dynamics"] + part["finite"] + part["task"]
+        share = compiled / part["step_us"] if part["step_us"] > 0 else 0.0
+        cells = " | ".join(f"{part[k]:.1f}" for k in names)
+        out.append(
+            f"| {r['n_agents']} | {r['num_envs']} | {part['step_us']:.1f} | {cells} "
+            f"| {share:.0%} |"
+        )
+    return out
+
+
 def _md_threads(rows: list[dict[str, Any]]) -> list[str]:
     if not rows:
         return []
@@ -1047,6 +1078,7 @@ def markdown(result: dict[str, Any]) -> str:
         out += _md_parallel(result["parallel"], s.get("mpe_module"))
     if result.get("vector"):
         out += _md_vector(result["vector"], s["vmas_collide"])
+        out += _md_breakdown(result["vector"])
     out += _md_threads(result.get("threads", []))
     out += _md_loop(result.get("loop", []))
     out += _md_train(result.get("train"))

@@ -167,3 +167,39 @@ def test_markdown_and_json(speed, tmp_path, capsys):
     path = tmp_path / "speed.json"
     path.write_text(json.dumps(result, default=str))
     assert json.loads(path.read_text())["machine"]["cores"] >= 1
+
+
+def test_step_breakdown_sorts_a_step_into_its_parts(speed):
+    import speed_profile  # the script put its folder on sys.path
+
+    row = speed_profile.step_breakdown(4, 3, steps=5)
+    assert set(row) == {"step_us", *speed_profile.PARTS}
+    assert all(v >= 0 for v in row.values())
+    # The compiled kernels ran in every step; the interpreted parts fill the rest.
+    assert row["dynamics"] > 0 and row["task"] > 0
+    interpreted = row["infos"] + row["python"]
+    compiled = row["dynamics"] + row["finite"] + row["task"]
+    if interpreted > 0:
+        assert abs(compiled + interpreted - row["step_us"]) < 1e-6 * row["step_us"]
+    with pytest.raises(ValueError, match="steps must be at least 1"):
+        speed_profile.step_breakdown(4, 3, steps=0)
+
+
+def test_breakdown_categories(speed):
+    import speed_profile
+
+    root = "/x/formation_env/"
+    assert speed_profile.classify(root + "dynamics/unicycle.py", "advance") == "dynamics"
+    assert speed_profile.classify(root + "kernel.py", "first_nonfinite") == "finite"
+    assert speed_profile.classify(root + "kernel.py", "task_serial") == "task"
+    assert speed_profile.classify(root + "schema.py", "team_arrays") == "infos"
+    assert speed_profile.classify(root + "core.py", "step") == "python"
+    assert speed_profile.classify("~", "<method 'astype'>") == "python"
+
+
+def test_vector_rows_carry_the_breakdown_table(speed):
+    rows = speed.section_vector([2], [2], rounds=1, seconds=0.0, vmas=False)
+    assert rows[0]["breakdown"]["step_us"] > 0
+    text = "\n".join(speed._md_breakdown(rows))
+    assert "where a `vector_env` step's time goes" in text
+    assert "| 2 | 2 |" in text

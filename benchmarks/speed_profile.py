@@ -1,0 +1,139 @@
+"""Where the time of a ``vector_env`` step goes: kernels, infos, the rest of Python.
+
+Section (b) of ``benchmarks/speed.py`` uses :func:`step_breakdown` beside each of its
+rates. A step is timed twice: plainly (its wall time per step), then under
+:mod:`cProfile`, whose per-function times sort the step into
+
+* ``dynamics``: the dynamics model's compiled kernel (``formation_env/dynamics/``);
+* ``finite``: the check that the dynamics kept the state finite
+  (``formation_env.kernel.first_nonfinite``);
+* ``task``: the compiled task kernel (metrics, rewards, accumulators, observations);
+* ``infos``: the info dicts and episode records (``formation_env/schema.py``,
+  ``episode.py``, ``metrics.py``, ``infos.py``);
+* ``python``: everything else (action checks, the core's bookkeeping, numpy calls).
+
+A compiled kernel is one call per step, so the profiler's own cost hardly touches its
+time: the kernels' microseconds are the profiled ones. The profiler inflates the many
+small Python calls, so the rest of the plain step time is split between ``infos`` and
+``python`` in the ratio the profile shows.
+
+Run alone for one size::
+
+    python benchmarks/speed_profile.py 8192 10     # B, N
+"""
+
+from __future__ import annotations
+
+import cProfile
+import os
+import pstats
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+import formation_env
+
+__all__ = ["PARTS", "classify", "step_breakdown"]
+
+PARTS = ("dynamics", "finite", "task", "infos", "python")
+"""The categories of :func:`step_breakdown`, in table order."""
+_COMPILED = ("dynamics", "finite", "task")
+_INFO_FILES = ("schema.py", "episode.py", "metrics.py", "infos.py")
+
+
+def classify(filename: str, function: str) -> str:
+    """The category (one of :data:`PARTS`) of a profiled function.
+
+    Args:
+        filename: the function's source file, as :mod:`pstats` records it.
+        function: the function's name.
+
+    Returns:
+        ``"dynamics"``, ``"finite"``, ``"task"``, ``"infos"`` or ``"python"``.
+    """
+    path = filename.replace(os.sep, "/")
+    if "/formation_env/dynamics/" in path:
+        return "dynamics"
+    if path.endswith("/formation_env/kernel.py"):
+        return "finite" if function == "first_nonfinite" else "task"
+    if any(path.endswith("/formation_env/" + name) for name in _INFO_FILES):
+        return "infos"
+    return "python"
+
+
+def _stepper(batch: int, n: int, seed: int, max_cycles: int, dt: float) -> Any:
+    env = formation_env.vector_env(batch, n_agents=n, max_cycles=max_cycles, dt=dt)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    actions = [rng.uniform(-1, 1, (batch, n, 2)).astype(np.float32) for _ in range(4)]
+
+    def run(steps: int) -> None:
+        for k in range(steps):
+            env.step(actions[k % 4])
+
+    run(3)  # warm: compiled code loaded, output buffers in use
+    return run
+
+
+def step_breakdown(
+    batch: int,
+    n: int,
+    steps: int | None = None,
+    seed: int = 0,
+    max_cycles: int = 1000,
+    dt: float = 0.01,
+) -> dict[str, Any]:
+    """Microseconds per step of ``vector_env(batch, n_agents=n)`` by category.
+
+    Args:
+        batch: environments B.
+        n: robots per environment N.
+        steps: steps per timing (default: about 200 000 robot-steps, 20 to 2000).
+        seed: the reset seed and the random actions' seed.
+        max_cycles: episode length [steps] (episodes that end are reset inside).
+        dt: sample period [s].
+
+    Returns:
+        ``step_us`` (plain wall time of a step [µs]) and one entry [µs] per name
+        of :data:`PARTS`: the compiled ones as profiled, ``infos`` and ``python``
+        the rest of ``step_us`` (so the five add up to it unless the profiled
+        kernels alone took longer, when those two are 0).
+
+    Raises:
+        ValueError: ``batch``, ``n`` or ``steps`` below 1 (nothing is run).
+    """
+    if steps is None:
+        steps = max(20, min(2000, 200_000 // max(1, batch * n)))
+    for name, value in (("batch", batch), ("n", n), ("steps", steps)):
+        if value < 1:
+            raise ValueError(f"{name} must be at least 1, got {value!r}")
+    run = _stepper(batch, n, seed, max_cycles, dt)
+    start = time.perf_counter()
+    run(steps)
+    step_us = (time.perf_counter() - start) / steps * 1e6
+    profile = cProfile.Profile()
+    profile.runcall(run, steps)
+    spent = dict.fromkeys(PARTS, 0.0)
+    for (filename, _, function), row in pstats.Stats(profile).stats.items():
+        spent[classify(filename, function)] += row[2]  # tottime [s]
+    out = {name: spent[name] / steps * 1e6 for name in _COMPILED}
+    rest = max(0.0, step_us - sum(out.values()))
+    interpreted = spent["infos"] + spent["python"]
+    share = spent["infos"] / interpreted if interpreted > 0 else 0.0
+    out["infos"], out["python"] = rest * share, rest * (1.0 - share)
+    return {"step_us": step_us, **out}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Print the breakdown of ``B N`` (the command-line arguments)."""
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 2 or not all(a.isdigit() for a in argv):
+        raise SystemExit("usage: python benchmarks/speed_profile.py B N  (two integers)")
+    row = step_breakdown(int(argv[0]), int(argv[1]))
+    print(" ".join(f"{k} {v:.1f}" for k, v in row.items()), "(µs per step)")
+
+
+if __name__ == "__main__":
+    main()
