@@ -11,6 +11,8 @@ import math
 
 from numba import njit
 
+from formation_env._columns import Columns
+
 __all__ = [
     "clip_unit",
     "inverse_decoupling",
@@ -38,52 +40,25 @@ __all__ = [
     "R_APPLIED",
     "R_UNSAFE",
     "R_SIZE",
-    "RS_COLUMNS",
     "EXACT",
     "EULER",
     "RK4",
 ]
 
-RS_COLUMNS = (
-    ("cos", 1),  # heading cos/sin
-    ("sin", 1),
-    ("alpha", 2),  # front point x, y [m]
-    ("alpha_prev", 2),  # its value one step earlier
-    ("err_prev", 1),  # the previous step's error
-    ("u", 2),  # commanded front-point velocity x, y [m/s]
-    ("u_prev", 2),  # its value one step earlier
-    ("meas", 4),  # measured front point x, y and heading cos, sin
-    ("applied", 4),  # applied v, omega, right, left [m/s, rad/s, rad/s, rad/s]
-    ("unsafe", 1),  # 1 once closer than 0.98 d or touching anything (task kernel's)
-)
-"""Columns of the per-robot state ``rs`` ``(B, n, R_SIZE)`` that the dynamics kernels
-and the task kernel share, as ``(name, width)`` in order; dynamics never touch
-``unsafe``."""
-
-
-def _starts(columns: tuple[tuple[str, int], ...]) -> list[int]:
-    """The first column of each entry of ``columns``, then the total width."""
-    starts = [0]
-    for _, width in columns:
-        starts.append(starts[-1] + width)
-    return starts
-
-
-# numba reads module-level ints; unpacking fails at import if the names and
-# RS_COLUMNS disagree in length.
-(
-    R_COS,
-    R_SIN,
-    R_ALPHA,
-    R_ALPHA_PREV,
-    R_ERR_PREV,
-    R_U,
-    R_U_PREV,
-    R_MEAS,
-    R_APPLIED,
-    R_UNSAFE,
-    R_SIZE,
-) = _starts(RS_COLUMNS)
+# Columns of the per-robot state ``rs`` (B, n, R_SIZE) that the dynamics kernels and
+# the task kernel share, in order. Dynamics never touch R_UNSAFE (the task kernel's).
+_r = Columns()
+R_COS = _r()  # heading cos
+R_SIN = _r()  # heading sin
+R_ALPHA = _r(2)  # front point x, y [m]
+R_ALPHA_PREV = _r(2)  # its value one step earlier
+R_ERR_PREV = _r()  # the previous step's error
+R_U = _r(2)  # commanded front-point velocity x, y [m/s]
+R_U_PREV = _r(2)  # its value one step earlier
+R_MEAS = _r(4)  # measured front point x, y and heading cos, sin
+R_APPLIED = _r(4)  # applied v, omega, right, left [m/s, rad/s, rad/s, rad/s]
+R_UNSAFE = _r()  # 1 once the robot came closer than 0.98 d or touched anything
+R_SIZE = _r.size
 
 EXACT, EULER, RK4 = 0, 1, 2
 """Integrator codes (the order of ``formation_env.kinematics.INTEGRATORS``)."""
