@@ -43,7 +43,6 @@ folder (checkpoints hold pickles, see :mod:`agents.runstate`).
 
 from __future__ import annotations
 
-import ast
 import io
 import json
 import math
@@ -68,10 +67,10 @@ from agents.model_file import (
     read_metadata,
     task_record,
 )
-from agents.policy_spec import EXTRACTORS, PolicySpec, SafePolicyModel, policy_spec
-from agents.residual import BASE_DIM, augment, compose, make_base
+from agents.policy_input import PolicyInput
+from agents.policy_spec import MAX_LAYERS, MAX_WIDTH, SafePolicyModel, zip_spec
+from agents.residual import compose, make_base
 from agents.runstate import sha256_file
-from formation_env.neighbours import knn_layout, knn_observation
 from formation_env.policy import BatchController
 
 __all__ = [
@@ -88,16 +87,12 @@ __all__ = [
     "FORMAT",
     "knn_slots",
     "knn_obstacle_slots",
+    "MAX_LAYERS",
+    "MAX_WIDTH",
 ]
-"""The metadata's names are defined in :mod:`agents.model_file` and importable from
-here as before."""
+"""The metadata's names are defined in :mod:`agents.model_file`, the network's bounds
+in :mod:`agents.policy_spec`; all are importable from here as before."""
 
-
-MAX_WIDTH = 4_096
-"""Widest layer (``net_arch`` or features per slot) the safe loader builds."""
-
-MAX_LAYERS = 16
-"""Most hidden layers per network the safe loader builds."""
 
 MAX_MEMBER_BYTES = {"data": 4 * 2**20, "policy.pth": 256 * 2**20}
 """Largest uncompressed zip members read [bytes] (a zip bomb stops here)."""
@@ -241,14 +236,6 @@ def family_problems(metadata: dict[str, Any], task: Any) -> list[str]:
     return problems
 
 
-def _readable(data: dict[str, Any], key: str, field: str) -> str:
-    """A readable attribute SB3 writes next to a pickled entry (never unpickled)."""
-    entry = data.get(key)
-    if not isinstance(entry, dict) or field not in entry:
-        raise ValueError(f"the zip's data has no readable {key}.{field}")
-    return str(entry[field])
-
-
 def _member(archive: zipfile.ZipFile, name: str) -> bytes:
     """A zip member, refused before reading if it unpacks larger than its bound."""
     size = archive.getinfo(name).file_size
@@ -258,21 +245,6 @@ def _member(archive: zipfile.ZipFile, name: str) -> bytes:
             f"a formation-train model holds"
         )
     return archive.read(name)
-
-
-def _bounded(net_arch: Any) -> None:
-    """Refuse a ``net_arch`` wider or deeper than the safe loader builds."""
-    if isinstance(net_arch, dict) and set(net_arch) == {"pi", "vf"}:
-        pi, vf = net_arch["pi"], net_arch["vf"]
-    else:
-        pi = vf = net_arch
-    for widths in (pi, vf):
-        ok = isinstance(widths, list) and len(widths) <= MAX_LAYERS
-        if not ok or not all(type(w) is int and 1 <= w <= MAX_WIDTH for w in widths):
-            raise ValueError(
-                f"its net_arch {net_arch!r} is not at most {MAX_LAYERS} layers of 1 to "
-                f"{MAX_WIDTH} units; not a formation-train network"
-            )
 
 
 def _compare_shapes(state: Any, expected: dict[str, tuple[int, ...]]) -> None:
@@ -289,36 +261,6 @@ def _compare_shapes(state: Any, expected: dict[str, tuple[int, ...]]) -> None:
             )
 
 
-def _zip_spec(data: dict[str, Any], metadata: dict[str, Any]) -> PolicySpec:
-    """The network the zip's readable data claim, checked against the metadata's."""
-    kwargs = ast.literal_eval(
-        _readable(data, "policy_kwargs", "features_extractor_kwargs")
-    )
-    net_arch = ast.literal_eval(_readable(data, "policy_kwargs", "net_arch"))
-    extractor = _readable(data, "policy_kwargs", "features_extractor_class")
-    activation = _readable(data, "policy_kwargs", "activation_fn")
-    k = knn_slots(metadata)
-    kind = "formation" if k is None else "neighbour_set"
-    if EXTRACTORS[kind] not in extractor or "Tanh" not in activation:
-        raise ValueError(
-            f"network ({extractor}, {activation}) is not formation-train's; load it "
-            f"with safe=False only if you trust the file"
-        )
-    width = kwargs.get("width") if isinstance(kwargs, dict) else None
-    if k is not None and (type(width) is not int or not 1 <= width <= MAX_WIDTH):
-        raise ValueError(f"its features width {width!r} is not 1 to {MAX_WIDTH}")
-    _bounded(net_arch)
-    spec = policy_spec(metadata, net_arch=net_arch, features_width=width)
-    if kwargs != spec.extractor_kwargs:
-        extra = spec.extractor_kwargs["extra"]
-        raise ValueError(
-            f"its network takes {kwargs}, but the metadata says a {metadata['algo']} "
-            f"model for {metadata.get('n_agents')} robots (extra inputs {extra}); the "
-            f"metadata does not belong to this model"
-        )
-    return spec
-
-
 def _safe_policy(path: Path, metadata: dict[str, Any], device: str) -> SafePolicyModel:
     """Rebuild the policy from readable fields and load its tensors only.
 
@@ -332,7 +274,7 @@ def _safe_policy(path: Path, metadata: dict[str, Any], device: str) -> SafePolic
     with zipfile.ZipFile(path) as archive:
         data = json.loads(_member(archive, "data"))
         weights = _member(archive, "policy.pth")
-    spec = _zip_spec(data, metadata)
+    spec = zip_spec(data, metadata)
     state = torch.load(io.BytesIO(weights), map_location=device, weights_only=True)
     # The extractor alone is small (its widths are bounded); the MLP is not built
     # until every tensor's shape fits.
@@ -452,10 +394,10 @@ class LearnedController(BatchController):
         self.residual_scale = float(metadata.get("residual_scale") or 0.0)
         self.base = self._make_base(path or "(in memory)") if self.residual else None
         self.obstacle_slots = knn_obstacle_slots(metadata)
-        obs_dim = self.task.obs_dim
-        if self.k_neighbours is not None:
-            obs_dim = knn_layout(self.k_neighbours, obstacles=self.obstacle_slots).size
-        expected = (obs_dim + (BASE_DIM if self.residual else 0),)
+        self.inputs = PolicyInput(
+            self.layout, self.k_neighbours, self.obstacle_slots, self.residual
+        )
+        expected = (self.inputs.dim,)
         if tuple(model.observation_space.shape) != expected:
             raise ModelLoadError(
                 f"model {path or '(in memory)'} takes observations of shape "
@@ -573,13 +515,7 @@ class LearnedController(BatchController):
         base = None
         if self.residual:
             base = np.asarray(self.base.act_batch(obs), np.float64)
-        if self.k_neighbours is not None:
-            obs = knn_observation(
-                self.layout, obs, self.k_neighbours, self.obstacle_slots
-            )
-        if self.residual:
-            obs = augment(obs, base)
-        return obs, base
+        return self.inputs(obs, base), base
 
     def act_batch(self, observations: np.ndarray) -> np.ndarray:
         """Deterministic actions ``(num_envs, n, 2)`` float32 in ``[-1, 1]``.

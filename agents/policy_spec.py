@@ -14,20 +14,36 @@ readable ``policy_kwargs`` claim before anything is built.
 
 from __future__ import annotations
 
+import ast
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from agents.model_file import knn_obstacle_slots, knn_slots
 from agents.residual import BASE_DIM
 
-__all__ = ["EXTRACTORS", "PolicySpec", "SafePolicyModel", "policy_spec"]
+__all__ = [
+    "EXTRACTORS",
+    "MAX_LAYERS",
+    "MAX_WIDTH",
+    "PolicySpec",
+    "SafePolicyModel",
+    "policy_spec",
+    "zip_spec",
+]
 
 EXTRACTORS = {"formation": "FormationFeatures", "neighbour_set": "NeighbourSetFeatures"}
 """Extractor kinds and their class names in :mod:`agents.features`."""
 
 ACTION_DIM = 2
 """Policy outputs per robot: the front point's normalised velocity ``(ax, ay)``."""
+
+MAX_WIDTH = 4_096
+"""Widest layer (``net_arch`` or features per slot) the safe loader builds."""
+
+MAX_LAYERS = 16
+"""Most hidden layers per network the safe loader builds."""
 
 
 @dataclass(frozen=True)
@@ -240,8 +256,6 @@ def _from_metadata(
     metadata: dict[str, Any], net_arch: Any, features_width: int | None
 ) -> PolicySpec:
     """:func:`policy_spec` of a model file's metadata (already schema-checked)."""
-    from agents.model_file import knn_obstacle_slots, knn_slots
-
     if net_arch is None:
         raise ValueError(
             "a model's metadata does not hold its hidden widths; pass net_arch (the "
@@ -255,3 +269,72 @@ def _from_metadata(
     pi, vf = _widths(net_arch)
     # The metadata's obs_dim, not the layout's: a mismatch is the extractor's error.
     return PolicySpec(kind, kwargs, pi, vf, int(metadata["obs_dim"]) + extra)
+
+
+def _readable(data: dict[str, Any], key: str, field: str) -> str:
+    """A readable attribute SB3 writes next to a pickled entry (never unpickled)."""
+    entry = data.get(key)
+    if not isinstance(entry, dict) or field not in entry:
+        raise ValueError(f"the zip's data has no readable {key}.{field}")
+    return str(entry[field])
+
+
+def _bounded(net_arch: Any) -> None:
+    """Refuse a ``net_arch`` wider or deeper than the safe loader builds."""
+    if isinstance(net_arch, dict) and set(net_arch) == {"pi", "vf"}:
+        pi, vf = net_arch["pi"], net_arch["vf"]
+    else:
+        pi = vf = net_arch
+    for widths in (pi, vf):
+        ok = isinstance(widths, list) and len(widths) <= MAX_LAYERS
+        if not ok or not all(type(w) is int and 1 <= w <= MAX_WIDTH for w in widths):
+            raise ValueError(
+                f"its net_arch {net_arch!r} is not at most {MAX_LAYERS} layers of 1 to "
+                f"{MAX_WIDTH} units; not a formation-train network"
+            )
+
+
+def zip_spec(data: dict[str, Any], metadata: dict[str, Any]) -> PolicySpec:
+    """The network an SB3 zip's readable data claim, checked against its metadata.
+
+    Reads only the readable copies SB3 writes beside its pickles (nothing is
+    unpickled), bounds every width by :data:`MAX_WIDTH` and :data:`MAX_LAYERS`, and
+    compares the extractor with the one :func:`policy_spec` gives for the metadata.
+
+    Args:
+        data: the zip's ``data`` member, parsed JSON.
+        metadata: the model's metadata (schema-checked).
+
+    Returns:
+        The :class:`PolicySpec` of the metadata, with the zip's widths.
+
+    Raises:
+        ValueError: a network that is not ``formation-train``'s, too large, or not
+            the one the metadata describes.
+    """
+    kwargs = ast.literal_eval(
+        _readable(data, "policy_kwargs", "features_extractor_kwargs")
+    )
+    net_arch = ast.literal_eval(_readable(data, "policy_kwargs", "net_arch"))
+    extractor = _readable(data, "policy_kwargs", "features_extractor_class")
+    activation = _readable(data, "policy_kwargs", "activation_fn")
+    k = knn_slots(metadata)
+    kind = "formation" if k is None else "neighbour_set"
+    if EXTRACTORS[kind] not in extractor or "Tanh" not in activation:
+        raise ValueError(
+            f"network ({extractor}, {activation}) is not formation-train's; load it "
+            f"with safe=False only if you trust the file"
+        )
+    width = kwargs.get("width") if isinstance(kwargs, dict) else None
+    if k is not None and (type(width) is not int or not 1 <= width <= MAX_WIDTH):
+        raise ValueError(f"its features width {width!r} is not 1 to {MAX_WIDTH}")
+    _bounded(net_arch)
+    spec = policy_spec(metadata, net_arch=net_arch, features_width=width)
+    if kwargs != spec.extractor_kwargs:
+        extra = spec.extractor_kwargs["extra"]
+        raise ValueError(
+            f"its network takes {kwargs}, but the metadata says a {metadata['algo']} "
+            f"model for {metadata.get('n_agents')} robots (extra inputs {extra}); the "
+            f"metadata does not belong to this model"
+        )
+    return spec

@@ -20,7 +20,8 @@ base controller's action and each observation carries the base action
 
 With ``k_neighbours=K`` the core still produces the full observation (the base
 controller reads it), and the policy gets the k-nearest observation computed from it
-(:func:`formation_env.neighbours.from_full`): its size does not depend on the team
+(:class:`agents.policy_input.PolicyInput`, the pipeline the learned controller
+acts through): its size does not depend on the team
 size, so :class:`MixedFormationVecEnv` can put cores of different ``n`` and scenarios
 side by side under one policy.
 """
@@ -41,8 +42,8 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 import formation_env
-from agents.residual import BASE_DIM, augment, compose
-from formation_env.neighbours import from_full, knn_layout
+from agents.policy_input import PolicyInput
+from agents.residual import BASE_DIM, compose
 from formation_env.obstacles import OBSERVED_OBSTACLES
 from formation_env.policy import BatchController
 
@@ -107,10 +108,10 @@ class FormationVecEnv(VecEnv):
                 f"obstacle_slots={obstacle_slots} needs k_neighbours (the full "
                 f"observation holds the task's obstacles already)"
             )
-        dim = self.core.obs_dim
-        if self.k_neighbours is not None:
-            dim = knn_layout(self.k_neighbours, obstacles=self.obstacle_slots).size
-        obs_space = spaces.Box(-np.inf, np.inf, (dim + self.extra,), np.float32)
+        self.inputs = PolicyInput(
+            self.task.layout, self.k_neighbours, self.obstacle_slots, base is not None
+        )
+        obs_space = spaces.Box(-np.inf, np.inf, (self.inputs.dim,), np.float32)
         act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.env_time_s = 0.0
         self.base_time_s = 0.0
@@ -132,13 +133,7 @@ class FormationVecEnv(VecEnv):
         self, obs: np.ndarray, base_actions: np.ndarray | None
     ) -> np.ndarray:
         """What the policy reads ``(..., n, dim)`` from the core's observations."""
-        if self.k_neighbours is not None:
-            obs = from_full(
-                self.task.layout, obs, self.k_neighbours, self.obstacle_slots
-            )
-        if base_actions is not None:
-            obs = augment(obs, base_actions)
-        return obs
+        return self.inputs(obs, base_actions)
 
     def _agent_obs(
         self, obs: np.ndarray, base_actions: np.ndarray | None
