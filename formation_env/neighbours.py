@@ -28,9 +28,11 @@ front points, so position and heading noise are refused with this option.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from formation_env.hooks import StepView, TaskHooks, register_config_hooks
 from formation_env.observation import ObsLayout
@@ -151,6 +153,10 @@ def from_full(
 ) -> np.ndarray:
     """The k-nearest observation computed from full observations.
 
+    Compiled (one pass per robot, :func:`_nearest_rows`); rows where two of the
+    ``k + 1`` nearest are equally far (or a distance is NaN) are redone by
+    :func:`nearest`, so the result is :func:`nearest`'s to the bit, ties included.
+
     Args:
         layout: the full layout of the observations (``with_others=True``).
         observations: ``(..., obs_dim)`` full observations.
@@ -170,6 +176,55 @@ def from_full(
             "k-nearest already"
         )
     obs = np.asarray(observations)
+    target, src, dst = _columns(layout, int(k), int(obstacles))
+    out = np.empty(obs.shape[:-1] + (target.size,), np.float32)
+    if obs.dtype in (np.float32, np.float64) and obs.size:
+        flat = np.ascontiguousarray(obs.reshape(-1, obs.shape[-1]))
+        rows = out.reshape(len(flat), target.size)
+        ties = _nearest_rows(flat, src, layout.n_agents - 1, int(k), dst, rows)
+        if ties.any():
+            redo = np.flatnonzero(ties)
+            rows[redo] = _by_nearest(layout, flat[redo], k, target)
+    else:
+        out[...] = _by_nearest(layout, obs, k, target)
+    _copy_obstacles(layout, obs, target, out, obstacles)
+    return out
+
+
+_FULL_FIELDS = (
+    "heading",
+    "formation_error",
+    "min_distance",
+    "relative_positions",
+    "desired_relative_positions",
+    "neighbour_mask",
+    "relative_headings",
+)
+"""The full layout's fields :func:`_nearest_rows` reads, in its order."""
+
+_KNN_FIELDS = ("heading", "formation_error", "min_distance", *NEIGHBOUR_FIELDS)
+"""The k-nearest layout's fields :func:`_nearest_rows` writes, in its order."""
+
+
+@functools.lru_cache(maxsize=64)
+def _columns(
+    layout: ObsLayout, k: int, obstacles: int
+) -> tuple[ObsLayout, np.ndarray, np.ndarray]:
+    """The k-nearest layout and :func:`_nearest_rows`'s column starts, cached.
+
+    Built once per layout: rebuilding them each step cost as much as the kernel.
+    """
+    target = knn_layout(k, layout.n_agents, obstacles)
+    src = np.array([layout.slices[f].start for f in _FULL_FIELDS], np.int64)
+    dst = np.array([target.slices[f].start for f in _KNN_FIELDS], np.int64)
+    src.flags.writeable = dst.flags.writeable = False
+    return target, src, dst
+
+
+def _by_nearest(
+    layout: ObsLayout, obs: np.ndarray, k: int, target: ObsLayout
+) -> np.ndarray:
+    """:func:`from_full`'s fields by :func:`nearest` (no obstacle slots written)."""
     picked = nearest(
         layout.get(obs, "relative_positions"),
         layout.get(obs, "desired_relative_positions"),
@@ -177,14 +232,85 @@ def from_full(
         layout.get(obs, "relative_headings"),
         k,
     )
-    target = knn_layout(k, layout.n_agents, obstacles)
-    out = np.empty(obs.shape[:-1] + (target.size,), np.float32)
+    out = np.zeros(obs.shape[:-1] + (target.size,), np.float32)
     for name in ("heading", "formation_error", "min_distance"):
         out[..., target.slices[name]] = layout.get(obs, name)
     for name, value in picked.items():
         out[..., target.slices[name]] = value.reshape(obs.shape[:-1] + (-1,))
-    _copy_obstacles(layout, obs, target, out, obstacles)
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def _nearest_rows(obs, src, m, k, dst, out):  # pragma: no cover - compiled
+    """:func:`nearest` on full observation rows, written into k-nearest rows.
+
+    Args:
+        obs: ``(rows, obs_dim)`` full observations (float32 or float64).
+        src: first column of each of :data:`_FULL_FIELDS` in ``obs``.
+        m: other robots per row (``n - 1``).
+        k: neighbour slots.
+        dst: first column of each of :data:`_KNN_FIELDS` in ``out``.
+        out: ``(rows, size)`` float32 rows; those fields are written.
+
+    Returns:
+        ``(rows,)`` bool: rows whose order :func:`nearest` must settle (two of the
+        ``k + 1`` nearest equally far, or a NaN distance), where numpy's selection
+        and this insertion may order ties differently.
+    """
+    rows = obs.shape[0]
+    ties = np.zeros(rows, np.bool_)
+    keep = min(k + 1, m)  # one more than k shows a tie at the k-th slot
+    take = min(k, m)
+    order = np.empty(max(keep, 1), np.int64)
+    best = np.empty(max(keep, 1), np.float64)
+    for r in range(rows):
+        for c in range(2):
+            out[r, dst[0] + c] = obs[r, src[0] + c]
+            out[r, dst[1] + c] = obs[r, src[1] + c]
+        out[r, dst[2]] = obs[r, src[2]]
+        count = 0
+        for j in range(m):
+            x = np.float64(obs[r, src[3] + 2 * j])
+            y = np.float64(obs[r, src[3] + 2 * j + 1])
+            dist = x * x + y * y
+            if dist != dist:
+                ties[r] = True
+            if count < keep:
+                pos = count
+                count += 1
+            elif dist < best[keep - 1]:
+                pos = keep - 1
+            else:
+                continue
+            while pos > 0 and best[pos - 1] > dist:  # after equals: stable
+                best[pos] = best[pos - 1]
+                order[pos] = order[pos - 1]
+                pos -= 1
+            best[pos] = dist
+            order[pos] = j
+        if m > k:  # numpy's argpartition orders ties its own way
+            for s in range(1, keep):
+                if best[s] == best[s - 1]:
+                    ties[r] = True
+        for s in range(take):
+            j = order[s]
+            graph = np.float64(obs[r, src[5] + j])
+            for c in range(2):
+                out[r, dst[3] + 2 * s + c] = obs[r, src[3] + 2 * j + c]
+                out[r, dst[4] + 2 * s + c] = (
+                    np.float64(obs[r, src[4] + 2 * j + c]) * graph
+                )
+                out[r, dst[6] + 2 * s + c] = obs[r, src[6] + 2 * j + c]
+            out[r, dst[5] + s] = graph
+            out[r, dst[7] + s] = 1.0
+        for s in range(take, k):  # padding slots are all zero
+            for c in range(2):
+                out[r, dst[3] + 2 * s + c] = 0.0
+                out[r, dst[4] + 2 * s + c] = 0.0
+                out[r, dst[6] + 2 * s + c] = 0.0
+            out[r, dst[5] + s] = 0.0
+            out[r, dst[7] + s] = 0.0
+    return ties
 
 
 def _copy_obstacles(

@@ -166,3 +166,50 @@ def test_obstacle_slots_pad_tasks_without_obstacles_and_drop_on_request():
 def test_obstacle_slot_counts_are_checked(bad):
     with pytest.raises(ValueError, match="obstacles must be"):
         knn_layout(3, obstacles=bad)
+
+
+def _by_numpy(layout, obs, k, obstacles=0):
+    """from_full's reference: every row through the numpy ``nearest``."""
+    from formation_env import neighbours
+
+    target = knn_layout(k, layout.n_agents, obstacles)
+    out = neighbours._by_nearest(layout, obs, k, target)
+    neighbours._copy_obstacles(layout, obs, target, out, obstacles)
+    return out
+
+
+@pytest.mark.parametrize(
+    "scenario, k, obstacles",
+    [
+        ("crowd30", 6, 0),
+        ("crowd10", 3, 4),
+        ("triangle", 6, 0),
+        ("obstacle_field", 6, 4),
+    ],
+)
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_compiled_from_full_equals_numpy_nearest_to_the_bit(
+    scenario, k, obstacles, dtype
+):
+    env = formation_env.vector_env(8, scenario=scenario)
+    obs = env.reset(seed=4)[0].astype(dtype)
+    for _ in range(3):
+        got = from_full(env.task.layout, obs, k, obstacles)
+        assert got.dtype == np.float32
+        np.testing.assert_array_equal(
+            got, _by_numpy(env.task.layout, obs, k, obstacles)
+        )
+        obs = env.step(np.full((8, env.n_agents, 2), 0.3))[0].astype(dtype)
+
+
+def test_ties_and_nan_distances_are_ordered_as_numpy_orders_them():
+    env = formation_env.vector_env(4, scenario="crowd10")
+    layout = env.task.layout
+    obs = env.reset(seed=0)[0]
+    rel = layout.get(obs, "relative_positions")
+    rel[0] = np.round(rel[0])  # many equal distances (a grid) in team 0
+    rel[1, 2, 3] = np.nan  # one NaN distance in team 1
+    rel[2, :, :, 0] = 1.0  # every other robot equally far in team 2
+    rel[2, :, :, 1] = 0.0
+    got = from_full(layout, obs, 4)
+    np.testing.assert_array_equal(got, _by_numpy(layout, obs, 4))
