@@ -8,6 +8,13 @@ and, on request, its trajectory and the commands applied (``u``, ``[v, omega]``,
 wheel speeds). The benchmark runner, the agents' evaluation, the videos, the
 renderer's ``record_episode`` and the paper's experiments all run through it.
 
+:func:`rollout_seeds` runs a list of seeded episodes on a smaller batch: when an
+episode ends, its environment starts the next pending one (a partial reset,
+``reset_mask``), so that no environment steps a finished, frozen episode. It needs a
+controller whose actions for one environment depend on that environment alone
+(:func:`refills`); then each episode depends only on its seed, never on the batch
+around it, and the episodes are those of one-at-a-time runs.
+
 :func:`run_episodes` is the seeded evaluation over many episodes: episode ``k`` of a
 run with ``seed = s`` starts as ``parallel_env`` reset with ``seed = s + k``.
 """
@@ -22,7 +29,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Episode", "rollout", "run_episodes", "batch_policy", "record_episode"]
+__all__ = [
+    "Episode",
+    "rollout",
+    "rollout_seeds",
+    "refills",
+    "run_episodes",
+    "batch_policy",
+    "record_episode",
+]
 
 
 @dataclass
@@ -94,6 +109,13 @@ class _Trace:
             return None
         return {k: np.asarray(v) for k, v in self.samples[b].items()}
 
+    def restart(self, b: int, traced: bool) -> None:
+        """Environment ``b`` starts a new episode: trace it from scratch, or not."""
+        self.samples.pop(b, None)
+        if traced:
+            self.samples[b] = {}
+        self.envs = sorted(self.samples)
+
 
 def batch_policy(controller: Any, env: Any) -> Callable[[np.ndarray], np.ndarray]:
     """``observations (B, n, obs_dim) -> actions (B, n, 2)`` for any controller.
@@ -147,6 +169,8 @@ def _close(
     """Fill in the episodes that ended on this step and report them."""
     for b in np.flatnonzero(finished):
         episode = episodes[b]
+        if episode.metrics:
+            continue  # a frozen environment's episode, reported when it ended
         episode.metrics = {
             k: _python(v[b]) for k, v in infos["formation_episode"].items()
         }
@@ -154,6 +178,175 @@ def _close(
         episode.trajectory = tracer.arrays(int(b))
         if on_episode is not None:
             on_episode(episode)
+
+
+def _check_frozen(env: Any) -> None:
+    if getattr(env, "autoreset", False):
+        raise ValueError(
+            "rollout needs an env made with autoreset=False (vector_env(B, "
+            "autoreset=False, ...)); with autoreset every episode restarts at once"
+        )
+
+
+def _step(
+    env: Any, act: Callable[[np.ndarray], np.ndarray], obs: np.ndarray, wall: np.ndarray
+) -> tuple[np.ndarray, dict]:
+    """One step of every running environment; its time shared into ``wall`` [s]."""
+    active = ~env.done
+    start = time.perf_counter()
+    obs, _, _, _, infos = env.step(act(obs))
+    # Each running episode owns an equal share of the step's time, so that the
+    # shares of a batch add up to its stepping time.
+    wall[active] += (time.perf_counter() - start) / np.count_nonzero(active)
+    return obs, infos
+
+
+def refills(controller: Any) -> bool:
+    """Whether one environment of a batch may start a new episode while others run.
+
+    A controller says so by having ``reset_envs(mask)``: it forgets what it kept of
+    the environments where the ``(num_envs,)`` bool ``mask`` is true, and it
+    promises that its actions for one environment depend on that environment's
+    observations (and state) alone, to the last bit, whatever the batch around
+    them. Statelessness is not enough: a network's batched matrix products round
+    differently with the batch size and a row's place in it (about 1e-7 in a
+    float32 action), and episodes amplify that, so a learned controller's records
+    depend on how its episodes were batched. Every other controller runs in fixed
+    batches (:func:`rollout`).
+    """
+    return callable(getattr(controller, "reset_envs", None))
+
+
+def _check_seeds(seeds: Any, num_envs: int) -> list[int]:
+    seeds = list(seeds)
+    for seed in seeds:
+        if (
+            isinstance(seed, (bool, np.bool_))
+            or not isinstance(seed, (int, np.integer))
+            or seed < 0
+        ):
+            raise ValueError(
+                f"rollout_seeds needs non-negative integer seeds, got {seed!r}"
+            )
+    if len(seeds) < num_envs:
+        raise ValueError(
+            f"rollout_seeds got {len(seeds)} seeds for {num_envs} environments; "
+            f"pass at least one seed per environment, or build the env with "
+            f"vector_env({max(1, len(seeds))}, autoreset=False, ...)"
+        )
+    return [int(seed) for seed in seeds]
+
+
+class _Queue:
+    """The episodes of :func:`rollout_seeds`: which one each environment runs."""
+
+    def __init__(self, seeds: list[int], num_envs: int, traced: set[int]) -> None:
+        self.seeds, self.traced = seeds, traced
+        self.out = [Episode(b, s) for b, s in enumerate(seeds)]
+        self.running = self.out[:num_envs]
+        self.position = list(range(num_envs))  # each env's episode, in `seeds`
+        self.next = num_envs
+
+    def refill(self, finished: np.ndarray) -> np.ndarray | None:
+        """Give the next pending episodes to the finished envs; their mask, if any."""
+        ends = np.flatnonzero(finished)[: len(self.seeds) - self.next]
+        if not len(ends):
+            return None
+        mask = np.zeros(len(self.running), dtype=bool)
+        mask[ends] = True
+        for b in ends:
+            episode = self.out[self.next]
+            episode.env = int(b)
+            self.running[b] = episode
+            self.position[b] = self.next
+            self.next += 1
+        return mask
+
+    def reset_seeds(self) -> list[int]:
+        """One seed per environment: each one's current episode's."""
+        return [episode.seed for episode in self.running]
+
+    def is_traced(self, b: int) -> bool:
+        return self.position[b] in self.traced
+
+
+def rollout_seeds(
+    controller: Any,
+    env: Any,
+    seeds: Iterable[int],
+    *,
+    trace: Iterable[int] | bool = (),
+    stride: int = 1,
+    commands: bool = False,
+    on_episode: Callable[[Episode], None] | None = None,
+) -> list[Episode]:
+    """One episode per seed, on the environments of ``env``, refilled as they end.
+
+    The first ``num_envs`` episodes start together; whenever episodes end, their
+    environments start the next pending seeds (``reset(seed=...,
+    options={"reset_mask": ...})``, and the controller's ``reset_envs(mask)``), so every step advances live episodes until the queue runs dry. With
+    a controller that :func:`refills`, an environment's episode depends on its seed
+    alone: each episode is the one that ``rollout`` gives on its own.
+
+    Args:
+        controller: a controller that :func:`refills` accepts; its ``reset(seed)``
+            is called once first with the first seed.
+        env: a ``vector_env(num_envs, autoreset=False, ...)`` with ``num_envs`` at
+            most the number of seeds.
+        seeds: the episodes' reset seeds, in order.
+        trace: positions in ``seeds`` of the episodes whose trajectories to keep,
+            or ``True`` for all.
+        stride: keep every ``stride``-th step of traced episodes (and always the
+            first and the last instant) [steps].
+        commands: also keep the applied commands in the trajectories.
+        on_episode: called with each :class:`Episode` as it finishes (its ``env``
+            is the environment it ran on).
+
+    Returns:
+        The episodes, in the order of ``seeds``.
+
+    Raises:
+        ValueError: ``env`` resets finished environments itself (autoreset), fewer
+            seeds than environments, a seed that is no non-negative integer, or a
+            controller that may keep per-episode state (see :func:`refills`).
+    """
+    _check_frozen(env)
+    B = env.num_envs
+    seeds = _check_seeds(seeds, B)
+    if not refills(controller):
+        raise ValueError(
+            f"{type(controller).__name__} has no reset_envs(mask), so nothing says "
+            f"that an environment may start a new episode while the others run (its "
+            f"actions could depend on the batch, or on earlier episodes); run its "
+            f"episodes with rollout(), or give it reset_envs(mask) if its actions "
+            f"for one environment depend on that environment alone"
+        )
+    queue = _Queue(seeds, B, set(range(len(seeds))) if trace is True else set(trace))
+    tracer = _Trace([b for b in range(B) if b in queue.traced], stride, commands)
+    act = batch_policy(controller, env)
+    if hasattr(controller, "reset"):
+        controller.reset(seed=seeds[0])
+    obs, infos = env.reset(seed=seeds[:B])
+    tracer.sample(env, infos, None)
+    wall = np.zeros(B)
+    while not env.done.all():
+        obs, infos = _step(env, act, obs, wall)
+        finished = infos.get("_formation_episode")
+        tracer.sample(env, infos, finished)
+        if finished is None:
+            continue
+        _close(queue.running, finished, infos, wall, tracer, on_episode)
+        mask = queue.refill(finished)
+        if mask is not None:
+            obs, infos = env.reset(
+                seed=queue.reset_seeds(), options={"reset_mask": mask}
+            )
+            controller.reset_envs(mask)
+            wall[mask] = 0.0
+            for b in np.flatnonzero(mask):
+                tracer.restart(int(b), queue.is_traced(int(b)))
+            tracer.sample(env, infos, None)
+    return queue.out
 
 
 def rollout(
@@ -194,11 +387,7 @@ def rollout(
     Raises:
         ValueError: ``env`` resets finished environments itself (autoreset).
     """
-    if getattr(env, "autoreset", False):
-        raise ValueError(
-            "rollout needs an env made with autoreset=False (vector_env(B, "
-            "autoreset=False, ...)); with autoreset every episode restarts at once"
-        )
+    _check_frozen(env)
     B = env.num_envs
     traced = range(B) if trace is True else (trace or ())
     tracer = _Trace(traced, stride, commands)
@@ -214,12 +403,7 @@ def rollout(
     wall = np.zeros(B)
     steps = 0
     while not env.done.all() and (max_steps is None or steps < max_steps):
-        active = ~env.done
-        start = time.perf_counter()
-        obs, _, _, _, infos = env.step(act(obs))
-        # Each running episode owns an equal share of the step's time, so that the
-        # shares of a batch add up to its stepping time.
-        wall[active] += (time.perf_counter() - start) / np.count_nonzero(active)
+        obs, infos = _step(env, act, obs, wall)
         steps += 1
         finished = infos.get("_formation_episode")
         tracer.sample(env, infos, finished)
