@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -444,13 +445,28 @@ def task_serial(
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def task_parallel(
+def _task_prange(
     active, start, actions, poses, rs, noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out
 ):  # fmt: skip
-    """:func:`task_serial` with the environments spread over numba's threads."""
     for b in prange(poses.shape[0]):
         if active[b]:
             _task_env(b, start, actions, poses, rs, noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out)  # fmt: skip
+
+
+def task_parallel(*args) -> None:
+    """:func:`task_serial` with the environments spread over numba's threads.
+
+    Takes :func:`task_serial`'s arguments. With one thread (``numba.set_num_threads(1)``
+    in the calling thread) it runs :func:`task_serial` in the caller instead: as
+    fast as the ``prange`` body, without handing the work to a pool thread and
+    waiting for it, which under load can cost more than the kernel (the pool thread
+    must first get a core). Decided here rather than in the kernel: reading numba's
+    thread count inside compiled code would keep it out of the on-disk cache.
+    """
+    if numba.get_num_threads() == 1:
+        task_serial(*args)
+    else:
+        _task_prange(*args)
 
 
 @njit(**SERIAL)
