@@ -149,3 +149,10 @@ def cbf(env_or_task: Any, **params: Any) -> CBFController:
     """
     p = make_params(CBFParams, PRESETS["cbf"], **params)
     return CBFController(env_or_task, p, "cbf")
+
+
+# An opt-in row: on teams up to six robots it acts as `vector_field` does (the same
+# law for pairs), and its point shows on the crowds (docs/paper_findings.md, section
+# 5), so the standard suite keeps one vector-field column;
+# `formation-bench --controllers vector_field_normalised` runs it.
+vector_field_normalised.standard_suite = False

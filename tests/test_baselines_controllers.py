@@ -145,3 +145,21 @@ def test_act_batch_rejects_wrong_shapes():
     ctrl = presets.vector_field(env)
     with pytest.raises(ValueError, match="observations must have shape"):
         ctrl.act_batch(np.zeros((1, 3, env.task.obs_dim), np.float32))
+
+
+def test_the_degree_normalised_preset_is_an_opt_in_row():
+    from formation_env.bench.benchmark import default_controllers
+
+    assert "vector_field_normalised" not in default_controllers()
+    assert "vector_field" in default_controllers()
+    env = formation_env.vector_env(1, scenario="crowd10")
+    controller = formation_env.load_controller("vector_field_normalised", env)
+    assert controller.params["degree_normalised"] is True
+    plain = formation_env.load_controller("vector_field", env)
+    assert plain.params["degree_normalised"] is False
+    pair = formation_env.vector_env(1, scenario="pair")
+    obs, _ = pair.reset(seed=0)
+    np.testing.assert_array_equal(
+        formation_env.load_controller("vector_field_normalised", pair).act_batch(obs),
+        formation_env.load_controller("vector_field", pair).act_batch(obs),
+    )  # degree 1: the same law
