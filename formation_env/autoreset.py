@@ -101,6 +101,7 @@ class Autoreset:
         self.mode = autoreset_mode(mode)
         self.pending = np.zeros(num_envs, dtype=bool)
         """``NextStep``: the environments whose episode ended on the last step."""
+        self._due = False  # pending.any(), kept: a step reads it (numpy's any costs)
 
     def before_step(self) -> np.ndarray | None:
         """The environments to reset instead of stepping them (``NextStep``), or ``None``.
@@ -108,20 +109,24 @@ class Autoreset:
         Their action is ignored; the step reports their first instant with reward 0
         and both flags false.
         """
-        if self.mode is not AutoresetMode.NEXT_STEP or not self.pending.any():
+        if not self._due:
             return None
         return self.pending.copy()
 
-    def after_step(self, finished: np.ndarray) -> np.ndarray | None:
+    def after_step(self, finished: np.ndarray, ended: bool) -> np.ndarray | None:
         """The environments to reset at the end of this step (``SameStep``), or ``None``.
 
-        ``finished`` is the step's ``terminated | truncated``; in ``NextStep`` mode it
-        becomes the set :meth:`before_step` resets next.
+        Args:
+            finished: the step's ``terminated | truncated``; in ``NextStep`` mode it
+                becomes the set :meth:`before_step` resets next.
+            ended: ``finished.any()`` (the caller has it already).
         """
         if self.mode is AutoresetMode.NEXT_STEP:
-            self.pending = np.asarray(finished, dtype=bool).copy()
+            if ended or self._due:
+                self.pending = np.array(finished, dtype=bool)
+                self._due = bool(ended)
             return None
-        if self.mode is AutoresetMode.SAME_STEP and finished.any():
+        if ended and self.mode is AutoresetMode.SAME_STEP:
             return finished
         return None
 
@@ -131,6 +136,7 @@ class Autoreset:
             self.pending[:] = False
         else:
             self.pending[np.asarray(mask, dtype=bool)] = False
+        self._due = bool(self.pending.any())
 
 
 def final_obs(obs: np.ndarray, finished: np.ndarray) -> np.ndarray:

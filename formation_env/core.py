@@ -343,14 +343,14 @@ class FormationCore(ResetMixin, GuardMixin):
                 ``(num_envs, n)`` action indices with ``continuous_actions=False``
                 (mapped to their actions here).
         """
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
         if not self.task.continuous_actions:
             actions = to_continuous(actions, self.num_envs, self.n_agents)
         return self._step_valid(actions)
 
     def _step_valid(self, arr: np.ndarray) -> StepResult:
         """:meth:`step_result` for actions :meth:`validate_actions` returned."""
-        if self._needs_reset:
-            raise RuntimeError("call reset() before step()")
         due = self._autoreset.before_step()  # NextStep: these start over instead
         full = not self.done.any()
         active = self._all if full else ~self.done
@@ -495,12 +495,13 @@ class FormationCore(ResetMixin, GuardMixin):
         result = StepResult(
             self._obs, rewards, terminated, truncated, env_out, agent_out, t, user
         )
-        if finished.any():
+        ended = bool(finished.any())
+        if ended:
             envs = np.flatnonzero(finished)
             result.episode = self.episodes.finish(envs)
             result.finished = finished
             self.done[envs] = True
-        now = self._autoreset.after_step(finished)  # SameStep: the finished ones
+        now = self._autoreset.after_step(finished, ended)  # SameStep: the finished
         if now is not None:
             result.final_obs = self._obs.copy()
             result.t = t.copy()  # the reset below zeroes the clocks of envs

@@ -169,27 +169,42 @@ def agent_rows(agent_out_b: list[list[float]]) -> list[dict[str, Any]]:
     ]
 
 
-def robot_infos(
-    team: dict[str, Any], agents: tuple[str, ...], agent_out_b: list[list[float]]
-) -> dict[str, dict[str, Any]]:
-    """One info dict per robot: a copy of ``team`` plus the robot's own quantities.
+def _robot_infos_function() -> Any:
+    """``robot_infos(team, agents, agent_out_b)``, written out for :data:`AGENT_FIELDS`.
 
-    Args:
-        team: the team's flat info (Python numbers).
-        agents: the robots' names, in robot order.
-        agent_out_b: ``agent_out[b].tolist()`` (robot-major).
-
-    Each robot gets its own dict (PettingZoo's callers may keep or change theirs); the
-    robot's keys are written straight into the copy, without a dict per robot
-    in between (a third of a 30-robot step went to that).
+    A loop over the fields inside the loop over robots cost a fifth of the per-robot
+    infos of a 30-robot step; the function is generated from the table, as
+    ``dataclasses`` writes ``__init__``, so the table stays the one definition.
     """
-    out = {}
-    for agent, row in zip(agents, agent_out_b, strict=True):
-        info = team.copy()
-        for key, column, flag in _AGENT_KEYS_FLAGS:
-            info[key] = (row[column] != 0.0) if flag else row[column]
-        out[agent] = info
-    return out
+    sets = "".join(
+        f"        info[{f.key!r}] = row[{f.column}]"
+        + (" != 0.0\n" if f.kind == "bool" else "\n")
+        for f in AGENT_FIELDS
+    )
+    source = (
+        "def robot_infos(team, agents, agent_out_b):\n"
+        "    out = {}\n"
+        "    for agent, row in zip(agents, agent_out_b, strict=True):\n"
+        "        info = team.copy()\n" + sets + "        out[agent] = info\n"
+        "    return out\n"
+    )
+    namespace: dict[str, Any] = {}
+    exec(compile(source, "<formation_env.schema.robot_infos>", "exec"), namespace)
+    return namespace["robot_infos"]
+
+
+robot_infos = _robot_infos_function()
+robot_infos.__doc__ = """One info dict per robot: a copy of ``team`` plus the robot's own quantities.
+
+Args:
+    team: the team's flat info (Python numbers).
+    agents: the robots' names, in robot order.
+    agent_out_b: ``agent_out[b].tolist()`` (robot-major).
+
+Returns:
+    ``{agent: info}``. Each robot gets its own dict (PettingZoo's callers may keep
+    or change theirs), with the robot's :data:`AGENT_FIELDS` written into the copy.
+"""
 
 
 def agent_lists(agent_rows: list[list[float]]) -> dict[str, list]:

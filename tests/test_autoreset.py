@@ -116,13 +116,15 @@ def test_the_policy_object_and_the_one_mask_check():
         autoreset_mode("sometimes")
     policy = Autoreset(AutoresetMode.NEXT_STEP, 3)
     assert policy.before_step() is None
-    assert policy.after_step(np.array([True, False, False])) is None
+    assert policy.after_step(np.array([True, False, False]), True) is None
     assert policy.before_step().tolist() == [True, False, False]
     policy.cleared(np.array([True, True, True]))
     assert policy.before_step() is None
     same = Autoreset(AutoresetMode.SAME_STEP, 3)
-    assert same.after_step(np.array([False, True, False])).tolist() == [False, True, False]
-    assert same.after_step(np.zeros(3, bool)) is None
+    assert same.after_step(np.array([False, True, False]), True).tolist() == [
+        False, True, False
+    ]
+    assert same.after_step(np.zeros(3, bool), False) is None
     with pytest.raises(ValueError, match="bool array of shape"):
         check_reset_mask(np.array([1, 0, 0]), 3, first=False)
     with pytest.raises(ValueError, match="selects no environment"):

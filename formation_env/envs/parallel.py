@@ -117,6 +117,7 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
         }
         self._action_shape = action_shape(self.task)
         self._prechecked = False  # FormationAECEnv's step: the actions are checked
+        self._agent_set = frozenset(self.possible_agents)
         width = 2 if self.task.dynamics == "point" else 3
         self.state_space = spaces.Box(-np.inf, np.inf, (n * width,), np.float32)
 
@@ -126,8 +127,10 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
         return self._observation_spaces[agent]
 
     def action_space(self, agent: str) -> spaces.Space:
-        """Action space of one robot: ``Box(-1, 1, (2,), float32)`` (or
-        ``Discrete(9)`` with ``continuous_actions=False``)."""
+        """Action space of one robot: ``Box(-1, 1, (2,), float32)``.
+
+        ``Discrete(9)`` with ``continuous_actions=False``.
+        """
         return self._action_spaces[agent]
 
     def reset(
@@ -174,7 +177,7 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
             )
         agents = self.possible_agents
         # One check and one array for the usual call: every live agent's (2,) action.
-        if len(actions) != len(agents) or not all(a in actions for a in agents):
+        if actions.keys() != self._agent_set:  # set-like keys: one C-level compare
             missing = [a for a in self.agents if a not in actions]
             extra = [a for a in actions if a not in self._action_spaces]
             raise KeyError(
