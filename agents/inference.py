@@ -94,48 +94,113 @@ def _bias_act(y, bias, tanh):  # pragma: no cover - compiled
 
 
 def _dense(
-    x: np.ndarray, weight_t: np.ndarray, bias: np.ndarray, tanh: bool
+    x: np.ndarray, weight_t: np.ndarray, bias: np.ndarray | None, tanh: bool
 ) -> np.ndarray:
-    """``act(x @ weight_t + bias)`` float32, the product in single-thread blocks."""
+    """``act(x @ weight_t + bias)`` float32, the product in single-thread blocks.
+
+    ``bias=None`` gives the bare product (the caller fuses bias and activation).
+    """
     inputs, width = weight_t.shape
     y = np.empty((len(x), width), dtype=_F)
     block = max(1, _BLAS_ONE_THREAD // (inputs * width))
     for start in range(0, len(x), block):
         np.matmul(x[start : start + block], weight_t, out=y[start : start + block])
-    _bias_act(y, bias, tanh)
+    if bias is not None:
+        _bias_act(y, bias, tanh)
     return y
 
 
 @njit(cache=True, error_model="numpy")
-def _pool(h, valid, out, column):  # pragma: no cover - compiled
-    """Masked mean and max over slots, as ``agents.features._pool``.
+def _tanh_pool(y, bias, valid, out, column):  # pragma: no cover - compiled
+    """``tanh(y + bias)`` of the valid slots, pooled as ``agents.features._pool``.
+
+    The last layer's activation and the masked mean and max in one pass, so the
+    ``(rows, k, width)`` features are never written back.
 
     Args:
-        h: ``(rows, k, width)`` per-slot features (``phi``'s output).
+        y: ``(rows, k, width)`` pre-activations of ``phi``'s last layer (read only
+            where the slot is valid).
+        bias: ``(width,)`` that layer's bias.
         valid: ``(rows, k)`` slot validity (0 or 1).
         out: ``(rows, F)`` feature rows; the mean goes to ``column:column+width``
             and the max right after it.
         column: first column of the mean.
     """
-    rows, k, width = h.shape
+    rows, k, width = y.shape
+    # Row accumulators in local arrays: numba cannot tell that writes to ``out``
+    # never alias ``y``, and would not vectorise the loops otherwise.
+    total = np.empty(width, np.float32)
+    peak = np.empty(width, np.float32)
+    h = np.empty(width, np.float32)
     for r in range(rows):
         count = np.float32(0.0)
-        any_valid = False
         for s in range(k):
             count += valid[r, s]
-            any_valid = any_valid or valid[r, s] > 0.0
-        count = max(count, np.float32(1.0))
+        total[:] = 0.0
+        peak[:] = -np.inf
+        for s in range(k):
+            if valid[r, s] > 0.0:
+                for j in range(width):
+                    h[j] = _tanh(y[r, s, j] + bias[j])
+                for j in range(width):
+                    total[j] += h[j]
+                    peak[j] = max(peak[j], h[j])
+            else:  # a padding slot counts 0 in the mean and 0 - 4 in the max
+                for j in range(width):
+                    peak[j] = max(peak[j], np.float32(-4.0))
+        scale = max(count, np.float32(1.0))
         for j in range(width):
-            total = np.float32(0.0)
-            peak = np.float32(-np.inf)
-            for s in range(k):
-                v = valid[r, s]
-                value = h[r, s, j] * v
-                total += value
-                # Padding slots are pushed 4 below any tanh output, as in _pool.
-                peak = max(peak, value - np.float32(4.0) * (np.float32(1.0) - v))
-            out[r, column + j] = total / count
-            out[r, column + width + j] = peak if any_valid else np.float32(0.0)
+            out[r, column + j] = total[j] / scale
+            out[r, column + width + j] = peak[j] if count > 0.0 else np.float32(0.0)
+
+
+@njit(cache=True, error_model="numpy")
+def _neighbour_inputs(obs, cols, k, out):  # pragma: no cover - compiled
+    """Per-slot inputs of ``NeighbourSetFeatures._neighbour_slots``, one pass.
+
+    Args:
+        obs: ``(rows, dim)`` float32 k-nearest policy inputs.
+        cols: first column of ``min_distance``, ``neighbour_positions``,
+            ``neighbour_desired``, ``neighbour_is_graph``, ``neighbour_headings``
+            and ``neighbour_valid``.
+        k: neighbour slots.
+        out: ``(rows, k, 12)`` float32, written: ``rel / d``, its norm, the
+            proximity ``max(0, 1.5 - norm)``, ``desired / d``, the graph flag,
+            ``(rel - desired) / d * graph``, the relative heading, the validity.
+    """
+    rows = obs.shape[0]
+    for r in range(rows):
+        d = max(obs[r, cols[0]], np.float32(1e-6))
+        for s in range(k):
+            rx = obs[r, cols[1] + 2 * s] / d
+            ry = obs[r, cols[1] + 2 * s + 1] / d
+            cx = obs[r, cols[2] + 2 * s] / d
+            cy = obs[r, cols[2] + 2 * s + 1] / d
+            graph = obs[r, cols[3] + s]
+            dist = np.sqrt(rx * rx + ry * ry)
+            out[r, s, 0] = rx
+            out[r, s, 1] = ry
+            out[r, s, 2] = dist
+            out[r, s, 3] = max(np.float32(1.5) - dist, np.float32(0.0))
+            out[r, s, 4] = cx
+            out[r, s, 5] = cy
+            out[r, s, 6] = graph
+            out[r, s, 7] = (rx - cx) * graph
+            out[r, s, 8] = (ry - cy) * graph
+            out[r, s, 9] = obs[r, cols[4] + 2 * s]
+            out[r, s, 10] = obs[r, cols[4] + 2 * s + 1]
+            out[r, s, 11] = obs[r, cols[5] + s]
+
+
+_NEIGHBOUR_COLUMNS = (
+    "min_distance",
+    "neighbour_positions",
+    "neighbour_desired",
+    "neighbour_is_graph",
+    "neighbour_headings",
+    "neighbour_valid",
+)
+"""The fields :func:`_neighbour_inputs` reads, in its order."""
 
 
 def _tanh_mlp(module: Any) -> list[tuple[np.ndarray, np.ndarray]] | None:
@@ -178,6 +243,9 @@ class CompiledPolicy:
         self.kind = "neighbour_set" if name == "NeighbourSetFeatures" else "formation"
         if self.kind == "neighbour_set":
             self._k = int(extractor.k)
+            self._columns = np.array(
+                [self._sl[name][0] for name in _NEIGHBOUR_COLUMNS], np.int64
+            )
             self._width = extractor.phi[2].out_features
             self._phi = _tanh_mlp(extractor.phi)
             self._obstacles = int(extractor.obstacles)
@@ -224,18 +292,10 @@ class CompiledPolicy:
         return self._field(obs, name).reshape(len(obs), slots, width)
 
     def _neighbour_slots(self, obs: np.ndarray, d: np.ndarray) -> np.ndarray:
-        """Per-slot inputs as ``NeighbourSetFeatures._neighbour_slots``."""
-        k, dd = self._k, d[:, :, None]
-        rel = self._slots(obs, "neighbour_positions", 2, k) / dd
-        desired = self._slots(obs, "neighbour_desired", 2, k) / dd
-        graph = self._slots(obs, "neighbour_is_graph", 1, k)
-        dist = np.sqrt((rel**2).sum(axis=-1, keepdims=True))
-        parts = [
-            rel, dist, np.maximum(_F(1.5) - dist, _F(0.0)), desired, graph,
-            (rel - desired) * graph, self._slots(obs, "neighbour_headings", 2, k),
-            self._slots(obs, "neighbour_valid", 1, k),
-        ]  # fmt: skip
-        return np.concatenate(parts, axis=-1, dtype=_F)
+        """Per-slot inputs as ``NeighbourSetFeatures._neighbour_slots`` (compiled)."""
+        out = np.empty((len(obs), self._k, 12), dtype=_F)
+        _neighbour_inputs(obs, self._columns, self._k, out)
+        return out
 
     def _obstacle_slots(self, obs: np.ndarray, d: np.ndarray) -> np.ndarray:
         """Per-disc inputs as ``NeighbourSetFeatures._obstacle_slots``."""
@@ -279,20 +339,23 @@ class CompiledPolicy:
         rows, k, features = slots.shape
         flat = slots.reshape(rows * k, features)
         valid = flat[:, -1] > 0.0
-        width = layers[-1][0].shape[1]
+        (*first, (last_t, last_bias)) = layers
+        width = last_t.shape[1]
         if valid.all():
             h = flat
-            for weight_t, bias in layers:
+            for weight_t, bias in first:
                 h = _dense(h, weight_t, bias, True)
+            y = _dense(h, last_t, None, False)
         else:
-            h = np.zeros((rows * k, width), dtype=_F)
+            y = np.zeros((rows * k, width), dtype=_F)
             chosen = np.flatnonzero(valid)
             if chosen.size:
                 part = flat[chosen]
-                for weight_t, bias in layers:
+                for weight_t, bias in first:
                     part = _dense(part, weight_t, bias, True)
-                h[chosen] = part
-        _pool(h.reshape(rows, k, width), slots[..., -1], out, column)
+                y[chosen] = _dense(part, last_t, None, False)
+        # The last layer's tanh and the pooling in one pass (_tanh_pool).
+        _tanh_pool(y.reshape(rows, k, width), last_bias, slots[..., -1], out, column)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Policy inputs ``(rows, dim)`` -> deterministic actions ``(rows, 2)`` float32."""
