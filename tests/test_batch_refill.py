@@ -181,3 +181,9 @@ def test_default_batch_size_by_team_size_and_controller():
     for bad in (0, -1, 2.5, True):
         with pytest.raises(ValueError, match="n_agents must be an integer"):
             default_batch_size(bad, declared)
+
+
+def test_a_chunk_refuses_a_bad_batch():
+    for bad in (0, -3, 2.0, True):
+        with pytest.raises(ValueError, match="batch must be an integer >= 1"):
+            _chunk("vector_field", "pair", 0, 4, bad)

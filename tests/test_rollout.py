@@ -84,6 +84,17 @@ def test_a_dict_only_controller_runs_too():
     assert [e.metrics["length"] for e in episodes] == [5, 5]
 
 
+def test_each_episode_is_reported_once_though_its_env_stays_frozen():
+    # Episodes that end on success end at different steps; the finished ones stay
+    # frozen (and flagged finished) while the others run.
+    kwargs = dict(scenario="pair", max_cycles=600, terminate_on_success=True)
+    env = formation_env.vector_env(4, autoreset=False, **kwargs)
+    seen = []
+    episodes = rollout(_Towards(env), env, 4, on_episode=seen.append)
+    assert len({e.metrics["length"] for e in episodes}) > 1
+    assert sorted(e.env for e in seen) == [0, 1, 2, 3]
+
+
 ROOT = pathlib.Path(formation_env.__file__).parent
 
 

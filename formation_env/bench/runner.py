@@ -94,6 +94,16 @@ class Chunk:
     config_id: str | None = None
     batch: int | None = None
 
+    def __post_init__(self) -> None:
+        batch = self.batch
+        if batch is not None and (
+            isinstance(batch, bool) or not isinstance(batch, int) or batch < 1
+        ):
+            raise ValueError(
+                f"a chunk's batch must be an integer >= 1 (environments stepped "
+                f"together) or None (all its episodes at once), got {batch!r}"
+            )
+
     @property
     def row(self) -> tuple[str, str]:
         """``(controller label, scenario)``: the summary row this chunk feeds."""
@@ -306,7 +316,7 @@ def run_chunk(chunk: Chunk, emit: Callable[[Message], None]) -> None:
         wanted = _wanted(chunk)
         batch = chunk.count if chunk.batch is None else chunk.batch
         env = formation_env.vector_env(
-            max(1, min(batch, len(wanted))),
+            max(1, min(batch, len(wanted))),  # a chunk with nothing left builds one
             autoreset=False,
             scenario=chunk.scenario,
             **chunk.env,
