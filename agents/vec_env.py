@@ -6,7 +6,8 @@ independent-looking environments, slot ``b * n + i`` being robot ``i`` of team `
 One shared policy acts for every robot from that robot's own observation (the paper's
 law is decentralised too). Each slot gets its robot's own reward; terminations and
 truncations are the team's, so all ``n`` slots of a team finish together, and the
-core's same-step autoreset maps directly onto SB3's convention
+core's same-step autoreset (``AutoresetMode.SAME_STEP`` of
+:class:`formation_env.autoreset.Autoreset`) maps directly onto SB3's convention
 (``infos[k]["terminal_observation"]``, ``infos[k]["TimeLimit.truncated"]``).
 
 Seeding: ``seed(s)`` followed by ``reset()`` seeds team ``b`` with ``s + b``, exactly as
@@ -44,6 +45,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 import formation_env
 from agents.policy_input import PolicyInput
 from agents.residual import BASE_DIM, compose
+from formation_env.autoreset import AutoresetMode
 from formation_env.obstacles import OBSERVED_OBSTACLES
 from formation_env.policy import BatchController
 
@@ -82,7 +84,12 @@ class FormationVecEnv(VecEnv):
         obstacle_slots: int = 0,
         **env_kwargs: Any,
     ) -> None:
-        self.core = formation_env.vector_env(num_teams, autoreset=True, **env_kwargs)
+        # SB3's VecEnv convention is Gymnasium's same-step autoreset: the core's
+        # policy object (formation_env.autoreset) resets a finished team inside the
+        # ending step and keeps its last observation under ``final_obs``.
+        self.core = formation_env.vector_env(
+            num_teams, autoreset=AutoresetMode.SAME_STEP, **env_kwargs
+        )
         self.task = self.core.task
         self.num_teams = int(num_teams)
         self.n_agents = self.core.n_agents
