@@ -24,7 +24,7 @@ import formation_env._threads  # noqa: F401  (numba's threading layer, first)
 from formation_env.config import EnvConfig, make_config
 from formation_env.core import NonFiniteStateError
 from formation_env.dynamics import Dynamics, dynamics_models, register_dynamics
-from formation_env.envs.infos import episode_metrics
+from formation_env.envs.infos import episode_from_info, episode_metrics
 from formation_env.envs.parallel import FormationParallelEnv, env, parallel_env, raw_env
 from formation_env.envs.torchrl_env import torchrl_env
 from formation_env.envs.vector import FormationVectorEnv, vector_env
@@ -53,6 +53,7 @@ __all__ = [
     "TaskHooks",
     "StepView",
     "torchrl_env",
+    "episode_from_info",
     "episode_metrics",
     "FormationParallelEnv",
     "FormationVectorEnv",

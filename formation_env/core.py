@@ -144,6 +144,9 @@ class FormationCore(ResetMixin, GuardMixin):
             task, self.config, VIOLATION_RATIO, SUCCESS_TOLERANCE, self.layout
         )
         self._user = user_metrics()
+        self.info_keys = STEP_INFO_KEYS + tuple(m.name for m in self._user)
+        """The team's keys of an instant in the infos: the schema's, then the user
+        metrics' (fixed when the core is made)."""
         self._guarded = bool(self._user) or not (
             is_builtin(self.dynamics) and builtin_hooks(self.hooks)
         )

@@ -36,7 +36,7 @@ def test_parallel_infos_are_flat_numeric_with_one_key_set_from_reset_on():
             for agent in env.possible_agents:
                 _assert_flat_numeric(infos[agent], keys)
         assert infos["robot_0"]["formation_episode_done"] is True
-        ep = formation_env.episode_metrics(infos["robot_0"])
+        ep = formation_env.episode_from_info(infos["robot_0"])
         assert ep["length"] == 6 and ep["time_to_formation_s"] == math.inf
 
 

@@ -67,7 +67,7 @@ def test_collision_terminates_by_default_and_not_when_disabled():
         assert infos["robot_0"]["collision"]
         assert term["robot_0"] is flag
         if flag:
-            ep = formation_env.episode_metrics(infos["robot_0"])
+            ep = formation_env.episode_from_info(infos["robot_0"])
             assert infos["robot_0"]["formation_episode_collision"] is True
             assert ep["collision"] and not ep["success"]
 
@@ -81,7 +81,7 @@ def test_episode_metrics_of_a_straight_drive():
     env.reset(options={"initial_state": [[0.0, 0.0], [1.0, 0.0]]})
     for _ in range(100):
         *_, infos = env.step({"robot_0": [1.0, 0.0], "robot_1": [0.0, 0.0]})
-    ep = formation_env.episode_metrics(infos["robot_0"])
+    ep = formation_env.episode_from_info(infos["robot_0"])
     assert ep["length"] == 100 and ep["duration_s"] == pytest.approx(1.0)
     assert ep["control_effort"] == pytest.approx(0.01 * 1.0 / 2)  # ||u||^2 T / n robots
     assert ep["path_length_m"] == pytest.approx(0.1 / 2)
@@ -94,7 +94,7 @@ def test_trapped_and_time_to_formation():
     env.reset(options={"initial_state": [[0.0, 0.0], [0.5, 0.0]]})
     for _ in range(50):
         *_, infos = env.step({"robot_0": [0.0, 0.0], "robot_1": [0.0, 0.0]})
-    ep = formation_env.episode_metrics(infos["robot_0"])
+    ep = formation_env.episode_from_info(infos["robot_0"])
     # A time that does not exist is inf (NaN would fail PettingZoo's seed test).
     assert ep["trapped"] and not ep["success"] and ep["time_to_formation_s"] == np.inf
     env.reset(options={"initial_state": [[0.0, 0.0], [0.2145, 0.0]]})
@@ -106,7 +106,7 @@ def test_trapped_and_time_to_formation():
             if env.core.t[0] < 5
             else {"robot_0": [0.0, 0.0], "robot_1": [0.0, 0.0]}
         )
-    ep = formation_env.episode_metrics(infos["robot_0"])
+    ep = formation_env.episode_from_info(infos["robot_0"])
     assert ep["success"] and ep["time_to_formation_s"] == pytest.approx(0.05)
     assert ep["trapped"] is False
 

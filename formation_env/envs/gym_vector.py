@@ -39,7 +39,6 @@ from formation_env.autoreset import final_info, final_obs
 from formation_env.config import real_array
 from formation_env.envs.infos import batched_episode
 from formation_env.envs.vector import FormationVectorEnv
-from formation_env.schema import STEP_INFO_KEYS
 
 __all__ = ["FormationGymVectorEnv", "make_vector"]
 
@@ -163,7 +162,7 @@ class FormationGymVectorEnv(VectorEnv):
     def _infos(self, infos: dict[str, Any]) -> dict[str, Any]:
         """The single env's info keys as ``(B,)`` arrays, each with its ``_key`` mask."""
         out: dict[str, Any] = {}
-        for key in STEP_INFO_KEYS:
+        for key in self.core.info_keys:  # the schema's and the user metrics'
             out[key] = infos[key]
             out["_" + key] = self._all
         for key, value in batched_episode(infos, self.num_envs).items():

@@ -22,7 +22,7 @@ numbers with the same keys at every step, ``reset`` included:
 A time that does not exist is ``inf``, not NaN: ``formation_episode_time_to_formation_s``
 of an episode that never reached (and held) the formation is ``+inf``, the infimum of an
 empty set of times, which compares equal to itself, so the seed test passes.
-:func:`episode_metrics` turns a flat info back into the episode's dict.
+:func:`episode_from_info` turns a flat info back into the episode's dict.
 
 The batched core (:func:`formation_env.vector_env`) keeps Gymnasium's vector convention
 instead: ``infos["formation_episode"]`` is a dict of ``(num_envs,)`` arrays masked by
@@ -31,6 +31,7 @@ instead: ``infos["formation_episode"]`` is a dict of ``(num_envs,)`` arrays mask
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -43,6 +44,7 @@ __all__ = [
     "EPISODE_DONE_KEY",
     "EPISODE_PREFIX",
     "episode_info_keys",
+    "episode_from_info",
     "episode_metrics",
 ]
 
@@ -160,7 +162,7 @@ def batched_episode(core_infos: dict[str, Any], num_envs: int) -> dict[str, np.n
     return out
 
 
-def episode_metrics(info: dict[str, Any]) -> dict[str, Any] | None:
+def episode_from_info(info: dict[str, Any]) -> dict[str, Any] | None:
     """The finished episode's metrics from a flat shell info, or ``None`` mid-episode.
 
     Args:
@@ -178,7 +180,7 @@ def episode_metrics(info: dict[str, Any]) -> dict[str, Any] | None:
         >>> _ = env.reset(seed=0)
         >>> for _ in range(3):
         ...     *_, infos = env.step({a: [0.0, 0.0] for a in env.agents})
-        >>> formation_env.episode_metrics(infos["robot_0"])["length"]
+        >>> formation_env.episode_from_info(infos["robot_0"])["length"]
         3
     """
     if not info.get(EPISODE_DONE_KEY, False):
@@ -189,3 +191,18 @@ def episode_metrics(info: dict[str, Any]) -> dict[str, Any] | None:
         for key, value in info.items()
         if key.startswith(EPISODE_PREFIX) and key != EPISODE_DONE_KEY
     }
+
+
+def episode_metrics(info: dict[str, Any]) -> dict[str, Any] | None:
+    """Deprecated name of :func:`episode_from_info` (same arguments and result).
+
+    ``formation_env.metrics.episode_metrics()`` lists the metric registry; this reader
+    of a flat info is now called :func:`episode_from_info`.
+    """
+    warnings.warn(
+        "formation_env.episode_metrics(info) is now formation_env.episode_from_info(info) "
+        "(formation_env.metrics.episode_metrics() lists the registered metrics)",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    return episode_from_info(info)

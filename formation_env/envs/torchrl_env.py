@@ -36,7 +36,8 @@ __all__ = ["torchrl_env"]
 GROUP = "robot"
 """The one agent group (TorchRL's default name for agents ``robot_<i>``)."""
 INFO_KEYS = STEP_INFO_KEYS + AGENT_INFO_KEYS + episode_info_keys()
-"""The keys under ``("robot", "info")``: those of a robot's ``parallel_env`` info."""
+"""The keys under ``("robot", "info")`` with the built-in metrics only; an env's own
+``info_keys`` add the metrics registered when it was made."""
 
 
 def _imports() -> tuple[Any, Any, Any]:
@@ -140,6 +141,9 @@ class _FormationTorchRL:
         self.group_map = {GROUP: self.agent_names}
         self._seed: int | None = None
         self._started = False
+        self.info_keys = core.info_keys + AGENT_INFO_KEYS + episode_info_keys()
+        """The keys under ``("robot", "info")``: those of a robot's ``parallel_env``
+        info (registered metrics included)."""
         self._term = np.zeros(core.num_envs, dtype=bool)
         self._trunc = np.zeros(core.num_envs, dtype=bool)
         self._make_specs()
@@ -164,7 +168,7 @@ class _FormationTorchRL:
             return Composite({GROUP: Composite(leaves, shape=(B, n))}, shape=(B,))
 
         info = Composite(
-            {key: Unbounded(shape=(B, n), device=dev) for key in INFO_KEYS},
+            {key: Unbounded(shape=(B, n), device=dev) for key in self.info_keys},
             shape=(B, n),
         )
         self.observation_spec = group(
@@ -200,13 +204,14 @@ class _FormationTorchRL:
         B, n = obs.shape[0], obs.shape[1]
         values = dict(infos)
         values.update(batched_episode(infos, B))
-        stacked = np.empty((len(INFO_KEYS), B, n), dtype=np.float32)
-        for k, key in enumerate(INFO_KEYS):
+        keys = self.info_keys
+        stacked = np.empty((len(keys), B, n), dtype=np.float32)
+        for k, key in enumerate(keys):
             value = np.asarray(values[key])
             stacked[k] = value if value.ndim == 2 else value[:, None]
         # ``stacked`` is fresh, so no copy: one tensor, unbound into views.
         tensor = _LIB["torch"].from_numpy(stacked).to(self.device)
-        info = dict(zip(INFO_KEYS, tensor.unbind(0), strict=True))
+        info = dict(zip(keys, tensor.unbind(0), strict=True))
         return _LIB["TensorDict"](
             {"observation": self._tensor(obs), "info": info},
             batch_size=(B, n),
