@@ -41,18 +41,18 @@ from gymnasium.utils import seeding
 import formation_env._threads as _threads
 import formation_env.kernel as kernel
 from formation_env.actions import to_continuous
-from formation_env.autoreset import Autoreset, AutoresetMode, core_final
+from formation_env.autoreset import Autoreset, AutoresetMode
 from formation_env.config import EnvConfig, build_task, check_actions, make_config
 from formation_env.core_guard import GuardMixin, NonFiniteStateError, builtin_hooks
 from formation_env.core_reset import START_ROOM_DRAWS, START_ROOM_MIN, ResetMixin
-from formation_env.core_result import StepResult
+from formation_env.core_result import ResultsMixin, StepResult
 from formation_env.dynamics import get_dynamics
 from formation_env.dynamics._common import R_ALPHA, R_APPLIED, R_COS, R_SIZE, R_U
 from formation_env.dynamics.base import is_builtin
 from formation_env.episode import EpisodeStats
 from formation_env.hooks import StepView, overrides, task_hooks
 from formation_env.metrics import SUCCESS_TOLERANCE, VIOLATION_RATIO, user_metrics
-from formation_env.schema import AGENT_INFO_KEYS, STEP_INFO_KEYS, team_arrays
+from formation_env.schema import AGENT_INFO_KEYS, STEP_INFO_KEYS
 from formation_env.task import TaskInfo
 
 __all__ = [
@@ -74,7 +74,7 @@ _PARALLEL_LOCK = threading.Lock()
 """Held while a ``prange`` kernel runs: another Python thread runs the serial one."""
 
 
-class FormationCore(ResetMixin, GuardMixin):
+class FormationCore(ResetMixin, GuardMixin, ResultsMixin):
     """``num_envs`` formation-control tasks stepped together by compiled kernels.
 
     Args:
@@ -314,12 +314,16 @@ class FormationCore(ResetMixin, GuardMixin):
             ``(num_envs, n, obs_dim)``, ``(num_envs, n)``, ``(num_envs, n)``,
             ``(num_envs, n)`` and a dict of arrays. The arrays are fresh each step
             and not copied again. Terminations and truncations are shared by the
-            whole team. With ``autoreset`` (same-step autoreset, as Gymnasium's
+            whole team. ``infos["formation_episode"]`` (masked by
+            ``infos["_formation_episode"]``) holds the metrics of the episodes that
+            ended. With ``autoreset`` (same-step autoreset, as Gymnasium's
             ``AutoresetMode.SAME_STEP`` and SB3), a finished environment is reset
             inside this call: the returned observation is the first of its next
-            episode, ``infos["final_obs"][b]`` holds the last one, ``infos["_final"][b]``
-            is true, and ``infos["formation_episode"]`` (masked by
-            ``infos["_formation_episode"]``) holds the finished episode's metrics.
+            episode, ``infos["final_obs"][b]`` holds the last one and
+            ``infos["_final"][b]`` is true (the other infos are the ending
+            instant's). With ``autoreset="NextStep"`` it is reset on the next call,
+            which ignores its action and returns its first observation and instant,
+            reward 0 and both flags false.
 
         Raises:
             RuntimeError: stepping before :meth:`reset`, or with every environment
@@ -532,55 +536,6 @@ class FormationCore(ResetMixin, GuardMixin):
         result = self.current_result()
         result.rewards = np.zeros((self.num_envs, self.n_agents))
         return result
-
-    def result_infos(self, r: StepResult) -> dict[str, Any]:
-        """The infos of a :class:`StepResult` as arrays, without the ``final_*`` entries.
-
-        The instant's metrics (``STEP_INFO_KEYS``, ``AGENT_INFO_KEYS``, the user
-        metrics) and, on a step that ended episodes, ``infos["formation_episode"]``
-        masked by ``infos["_formation_episode"]``.
-        """
-        infos = self._infos_of(r.env_out, r.agent_out, r.t, r.user)
-        if r.finished is not None:
-            infos["formation_episode"] = r.episode
-            infos["_formation_episode"] = r.finished
-        return infos
-
-    def _public(self, r: StepResult) -> tuple:
-        """The Gymnasium-style return of :meth:`step` from a :class:`StepResult`."""
-        infos = self.result_infos(r)
-        if r.final_obs is not None:
-            infos.update(core_final(r.final_obs, infos, r.finished))
-        shape = (self.num_envs, self.n_agents)
-        term_n = np.empty(shape, dtype=bool)
-        term_n[...] = r.terminated[:, None]
-        trunc_n = np.empty(shape, dtype=bool)
-        trunc_n[...] = r.truncated[:, None]
-        return r.obs, r.rewards, term_n, trunc_n, infos
-
-    def current_result(self) -> StepResult:
-        """The current instant as a :class:`StepResult` (after a reset: no episode)."""
-        user = dict(self._user_step) if self._user else None
-        zeros = np.zeros(self.num_envs, dtype=bool)
-        return StepResult(
-            self._obs, self._rewards, zeros, zeros, self._env_out, self._agent_out, self.t, user
-        )  # fmt: skip
-
-    # ------------------------------------------------------------------ infos
-    def current_infos(self) -> dict[str, Any]:
-        """The metrics of the current instant as arrays (as a reset returns them)."""
-        return self._step_infos()
-
-    def _step_infos(self) -> dict[str, Any]:
-        """The metrics of the current instant as arrays (views of fresh arrays)."""
-        user = self._user_step if self._user else None
-        return self._infos_of(self._env_out, self._agent_out, self.t, user)
-
-    def _infos_of(self, env_out, agent_out, t, user) -> dict[str, Any]:
-        infos = team_arrays(env_out, agent_out, t, self.task.dt)
-        if user:
-            infos.update(user)
-        return infos
 
     @property
     def observations(self) -> np.ndarray:

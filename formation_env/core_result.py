@@ -1,4 +1,10 @@
-"""The arrays of one step of the batched core, before any info dict is built."""
+"""The arrays of one step of the batched core, and the info dicts made from them.
+
+:class:`StepResult` holds a step's arrays before any dict is built (the single-team
+shells read Python numbers straight from them); :class:`ResultsMixin` makes the
+batched infos and the Gymnasium-style return of
+:meth:`~formation_env.core.FormationCore.step` from one.
+"""
 
 from __future__ import annotations
 
@@ -7,9 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.schema import agent_lists, agent_rows, team_numbers
+from formation_env.autoreset import core_final
+from formation_env.schema import agent_lists, agent_rows, team_arrays, team_numbers
 
-__all__ = ["StepResult"]
+__all__ = ["StepResult", "ResultsMixin"]
 
 
 @dataclasses.dataclass
@@ -59,3 +66,56 @@ class StepResult:
     def robots(self, b: int) -> list[dict[str, Any]]:
         """Environment ``b``'s per-robot quantities, one dict per robot."""
         return agent_rows(self.agent_out[b].tolist())
+
+
+class ResultsMixin:
+    """The infos of :class:`~formation_env.core.FormationCore` (see there)."""
+
+    def result_infos(self, r: StepResult) -> dict[str, Any]:
+        """The infos of a :class:`StepResult` as arrays, without the ``final_*`` entries.
+
+        The instant's metrics (``STEP_INFO_KEYS``, ``AGENT_INFO_KEYS``, the user
+        metrics) and, on a step that ended episodes, ``infos["formation_episode"]``
+        masked by ``infos["_formation_episode"]``.
+        """
+        infos = self._infos_of(r.env_out, r.agent_out, r.t, r.user)
+        if r.finished is not None:
+            infos["formation_episode"] = r.episode
+            infos["_formation_episode"] = r.finished
+        return infos
+
+    def _public(self, r: StepResult) -> tuple:
+        """The Gymnasium-style return of :meth:`step` from a :class:`StepResult`."""
+        infos = self.result_infos(r)
+        if r.final_obs is not None:
+            infos.update(core_final(r.final_obs, infos, r.finished))
+        shape = (self.num_envs, self.n_agents)
+        term_n = np.empty(shape, dtype=bool)
+        term_n[...] = r.terminated[:, None]
+        trunc_n = np.empty(shape, dtype=bool)
+        trunc_n[...] = r.truncated[:, None]
+        return r.obs, r.rewards, term_n, trunc_n, infos
+
+    def current_result(self) -> StepResult:
+        """The current instant as a :class:`StepResult` (after a reset: no episode)."""
+        user = dict(self._user_step) if self._user else None
+        zeros = np.zeros(self.num_envs, dtype=bool)
+        return StepResult(
+            self._obs, self._rewards, zeros, zeros, self._env_out, self._agent_out, self.t, user
+        )  # fmt: skip
+
+    def current_infos(self) -> dict[str, Any]:
+        """The metrics of the current instant as arrays (as a reset returns them)."""
+        return self._step_infos()
+
+    def _step_infos(self) -> dict[str, Any]:
+        """The metrics of the current instant as arrays (views of fresh arrays)."""
+        user = self._user_step if self._user else None
+        return self._infos_of(self._env_out, self._agent_out, self.t, user)
+
+    def _infos_of(self, env_out, agent_out, t, user) -> dict[str, Any]:
+        infos = team_arrays(env_out, agent_out, t, self.task.dt)
+        if user:
+            infos.update(user)
+        return infos
+
