@@ -1,8 +1,8 @@
 """Where the time of a ``vector_env`` step goes: kernels, infos, the rest of Python.
 
 Section (b) of ``benchmarks/speed.py`` uses :func:`step_breakdown` beside each of its
-rates. A step is timed twice: plainly (its wall time per step), then under
-:mod:`cProfile`, whose per-function times sort the step into
+rates. Steps are timed plainly (the wall time per step) and under :mod:`cProfile`, whose
+per-function times sort the step into
 
 * ``dynamics``: the dynamics model's compiled kernel (``formation_env/dynamics/``);
 * ``finite``: the check that the dynamics kept the state finite
@@ -15,7 +15,8 @@ rates. A step is timed twice: plainly (its wall time per step), then under
 A compiled kernel is one call per step, so the profiler's own cost hardly touches its
 time: the kernels' microseconds are the profiled ones. The profiler inflates the many
 small Python calls, so the rest of the plain step time is split between ``infos`` and
-``python`` in the ratio the profile shows.
+``python`` in the ratio the profile shows. Each kind of timing is repeated and its
+fastest round kept, as the rest of the script does.
 
 Run alone for one size::
 
@@ -77,11 +78,22 @@ def _stepper(batch: int, n: int, seed: int, max_cycles: int, dt: float) -> Any:
     return run
 
 
+def _profiled(run: Any, steps: int) -> dict[str, float]:
+    """Seconds of ``run(steps)`` by category, under :mod:`cProfile`."""
+    profile = cProfile.Profile()
+    profile.runcall(run, steps)
+    spent = dict.fromkeys(PARTS, 0.0)
+    for (filename, _, function), row in pstats.Stats(profile).stats.items():
+        spent[classify(filename, function)] += row[2]  # tottime [s]
+    return spent
+
+
 def step_breakdown(
     batch: int,
     n: int,
     steps: int | None = None,
     seed: int = 0,
+    rounds: int = 3,
     max_cycles: int = 1000,
     dt: float = 0.01,
 ) -> dict[str, Any]:
@@ -92,6 +104,8 @@ def step_breakdown(
         n: robots per environment N.
         steps: steps per timing (default: about 200 000 robot-steps, 20 to 2000).
         seed: the reset seed and the random actions' seed.
+        rounds: timings of each kind; the fastest plain one and the fastest
+            profiled one are kept.
         max_cycles: episode length [steps] (episodes that end are reset inside).
         dt: sample period [s].
 
@@ -102,22 +116,28 @@ def step_breakdown(
         kernels alone took longer, when those two are 0).
 
     Raises:
-        ValueError: ``batch``, ``n`` or ``steps`` below 1 (nothing is run).
+        ValueError: ``batch``, ``n``, ``steps`` or ``rounds`` below 1 (nothing is
+            run).
     """
     if steps is None:
         steps = max(20, min(2000, 200_000 // max(1, batch * n)))
-    for name, value in (("batch", batch), ("n", n), ("steps", steps)):
+    for name, value in (
+        ("batch", batch),
+        ("n", n),
+        ("steps", steps),
+        ("rounds", rounds),
+    ):
         if value < 1:
             raise ValueError(f"{name} must be at least 1, got {value!r}")
     run = _stepper(batch, n, seed, max_cycles, dt)
-    start = time.perf_counter()
-    run(steps)
-    step_us = (time.perf_counter() - start) / steps * 1e6
-    profile = cProfile.Profile()
-    profile.runcall(run, steps)
-    spent = dict.fromkeys(PARTS, 0.0)
-    for (filename, _, function), row in pstats.Stats(profile).stats.items():
-        spent[classify(filename, function)] += row[2]  # tottime [s]
+    step_us, spent = np.inf, None
+    for _ in range(rounds):  # best of rounds, plain and profiled alike (load drifts)
+        start = time.perf_counter()
+        run(steps)
+        step_us = min(step_us, (time.perf_counter() - start) / steps * 1e6)
+        profiled = _profiled(run, steps)
+        if spent is None or sum(profiled.values()) < sum(spent.values()):
+            spent = profiled
     out = {name: spent[name] / steps * 1e6 for name in _COMPILED}
     rest = max(0.0, step_us - sum(out.values()))
     interpreted = spent["infos"] + spent["python"]
@@ -130,7 +150,9 @@ def main(argv: list[str] | None = None) -> None:
     """Print the breakdown of ``B N`` (the command-line arguments)."""
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 2 or not all(a.isdigit() for a in argv):
-        raise SystemExit("usage: python benchmarks/speed_profile.py B N  (two integers)")
+        raise SystemExit(
+            "usage: python benchmarks/speed_profile.py B N  (two integers)"
+        )
     row = step_breakdown(int(argv[0]), int(argv[1]))
     print(" ".join(f"{k} {v:.1f}" for k, v in row.items()), "(µs per step)")
 

@@ -189,7 +189,9 @@ def test_breakdown_categories(speed):
     import speed_profile
 
     root = "/x/formation_env/"
-    assert speed_profile.classify(root + "dynamics/unicycle.py", "advance") == "dynamics"
+    assert (
+        speed_profile.classify(root + "dynamics/unicycle.py", "advance") == "dynamics"
+    )
     assert speed_profile.classify(root + "kernel.py", "first_nonfinite") == "finite"
     assert speed_profile.classify(root + "kernel.py", "task_serial") == "task"
     assert speed_profile.classify(root + "schema.py", "team_arrays") == "infos"

@@ -88,3 +88,35 @@ def test_serial_and_prange_kernels_give_the_same_bits(kwargs):
 
     for a, b in zip(rollout(False), rollout(True), strict=True):
         assert np.array_equal(a, b)
+
+
+def _task_arguments(env: FormationCore, actions: np.ndarray) -> list:
+    """The task kernel's arguments (task_serial's order) for a step, arrays copied."""
+    args = [
+        env._all, False, actions, env.poses, env._rs, env._no_noise, env._geom,
+        env._obstacles, env._task_params, env._template, env.t, env._acc, env._ring,
+        env._obs, env._rewards, env._env_out, env._agent_out,
+    ]  # fmt: skip
+    return [a.copy() if isinstance(a, np.ndarray) else a for a in args]
+
+
+@pytest.mark.parametrize("kwargs", [dict(scenario="crowd10"), dict(n_agents=3)])
+def test_the_prange_task_body_gives_the_serial_bits(kwargs):
+    # task_parallel runs the serial kernel on one thread, so the prange body is
+    # compared here directly, whatever numba's thread count.
+    import numba
+
+    from formation_env import kernel
+
+    env = FormationCore(9, max_cycles=10, **kwargs)
+    env.reset(seed=5)
+    actions = np.random.default_rng(1).uniform(-1, 1, (9, env.n_agents, 2))
+    serial, pranged = _task_arguments(env, actions), _task_arguments(env, actions)
+    kernel.task_serial(*serial)
+    numba.set_num_threads(1)
+    kernel._task_prange(*pranged)
+    caller = _task_arguments(env, actions)
+    kernel.task_parallel(*caller)  # one thread: the serial kernel, in this thread
+    for a, b, c in zip(serial, pranged, caller, strict=True):
+        if isinstance(a, np.ndarray):
+            assert np.array_equal(a, b) and np.array_equal(a, c)
