@@ -58,9 +58,12 @@ _P1, _P3, _P5, _P7, _P9, _P11, _P13 = _TANH_P
 _Q0, _Q2, _Q4, _Q6 = _TANH_Q
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"contract"})
 def _tanh(x):  # pragma: no cover - compiled
-    """float32 tanh, within 4e-7 of torch's (checked by tests/test_inference.py)."""
+    """float32 tanh, within 4e-7 of torch's (checked by tests/test_inference.py).
+
+    Multiply-adds may fuse (``contract``): the polynomials take half the operations.
+    """
     x = min(max(x, -_TANH_CLAMP), _TANH_CLAMP)
     x2 = x * x
     p = x2 * _P13 + _P11
@@ -239,6 +242,7 @@ class CompiledPolicy:
         self._head = head
         self.features_dim = int(extractor.features_dim)
         self._sets: list[tuple[str, list]] = []
+        self._cut: dict[int, np.ndarray] = {}
         name = type(extractor).__name__
         self.kind = "neighbour_set" if name == "NeighbourSetFeatures" else "formation"
         if self.kind == "neighbour_set":
@@ -267,10 +271,15 @@ class CompiledPolicy:
 
     def features(self, obs: np.ndarray) -> np.ndarray:
         """The extractor's output ``(rows, features_dim)`` float32."""
+        return self._features(obs)[0]
+
+    def _features(self, obs: np.ndarray) -> tuple[np.ndarray, int]:
+        """The features and how many leading columns may be nonzero (the rest are 0)."""
         obs = np.ascontiguousarray(obs, dtype=_F)
         if self.kind == "neighbour_set":
             return self._set_features(obs)
-        return self._formation_features(obs)
+        out = self._formation_features(obs)
+        return out, out.shape[1]
 
     def _formation_features(self, obs: np.ndarray) -> np.ndarray:
         """As :class:`agents.features.FormationFeatures` (no parameters)."""
@@ -307,8 +316,12 @@ class CompiledPolicy:
         parts = [centre, radius, edge, np.maximum(_F(1.5) - edge, _F(0.0)), mask]
         return np.concatenate(parts, axis=-1, dtype=_F)
 
-    def _set_features(self, obs: np.ndarray) -> np.ndarray:
-        """As :class:`agents.features.NeighbourSetFeatures`, pooling compiled."""
+    def _set_features(self, obs: np.ndarray) -> tuple[np.ndarray, int]:
+        """As :class:`agents.features.NeighbourSetFeatures`, pooling compiled.
+
+        Returns the features and the leading columns that may be nonzero: without
+        any obstacle in the batch the obstacle branch's columns are all zero.
+        """
         d, error, fine = self._own(obs)
         out = np.empty((len(obs), self.features_dim), dtype=_F)
         out[:, 0:2] = self._field(obs, "heading")
@@ -326,7 +339,8 @@ class CompiledPolicy:
                 self._branch(discs, self._phi_obstacles, out, column)
             else:  # padding only: both poolings are zero (agents.features._pool)
                 out[:, column:] = 0.0
-        return out
+                return out, column
+        return out, out.shape[1]
 
     @staticmethod
     def _branch(slots: np.ndarray, layers: list, out: np.ndarray, column: int) -> None:
@@ -359,10 +373,22 @@ class CompiledPolicy:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Policy inputs ``(rows, dim)`` -> deterministic actions ``(rows, 2)`` float32."""
-        x = self.features(obs)
-        for weight_t, bias in self._hidden:
-            x = _dense(x, weight_t, bias, True)
-        return _dense(x, *self._head, False)
+        x, used = self._features(obs)
+        layers = [*self._hidden, self._head]
+        for i, (weight_t, bias) in enumerate(layers):
+            if i == 0 and used < x.shape[1]:
+                # Columns that are all zero add nothing: the first product skips them
+                # (a task without obstacles: a third of the general model's inputs).
+                x, weight_t = x[:, :used], self._leading_rows(used)
+            x = _dense(x, weight_t, bias, i < len(self._hidden))
+        return x
+
+    def _leading_rows(self, used: int) -> np.ndarray:
+        """The first layer's ``weight_t[:used]``, contiguous, kept once made."""
+        if used not in self._cut:
+            first = self._hidden[0][0] if self._hidden else self._head[0]
+            self._cut[used] = np.ascontiguousarray(first[:used])
+        return self._cut[used]
 
 
 def compile_policy(policy: Any) -> CompiledPolicy | None:
