@@ -149,6 +149,17 @@ class LawController(BatchController):
             world = {k: self.field(obs, k) for k in ("obstacles", "obstacle_mask")}
         return self.velocity(fe, rel, des, **world)
 
+    def reset_envs(self, mask: np.ndarray) -> None:
+        """Forget the environments where ``mask`` is true: a law keeps nothing.
+
+        Declaring it tells the benchmark's runner that a finished environment of a
+        batch may start its row's next episode while the others run
+        (:func:`formation_env.rollout.refills`): the law is stateless, and its
+        actions for one environment depend on that environment's observation alone,
+        to the last bit (the compiled kernels loop over robots; the numpy forms are
+        elementwise over the batch), whatever the batch around it.
+        """
+
     def act_batch(self, observations: np.ndarray) -> np.ndarray:
         """Actions ``(B, n, 2)`` float32 for observations ``(B, n, obs_dim)``."""
         obs = np.asarray(observations)

@@ -123,6 +123,10 @@ class ShieldController(BatchController):
         else:
             inner_name = getattr(inner, "name", type(inner).__name__)
         self.inner = inner
+        # The filter is per robot and stateless, so the shield may be refilled in a
+        # batch exactly when its inner controller may (formation_env.rollout.refills).
+        if callable(getattr(inner, "reset_envs", None)):
+            self.reset_envs = inner.reset_envs
         self.gamma, self.margin = float(gamma), float(margin)
         self.d = float(task.d) + self.margin
         self.obstacle_margin = float(obstacle_margin or 0.5 * task.d)

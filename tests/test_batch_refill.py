@@ -187,3 +187,36 @@ def test_a_chunk_refuses_a_bad_batch():
     for bad in (0, -3, 2.0, True):
         with pytest.raises(ValueError, match="batch must be an integer >= 1"):
             _chunk("vector_field", "pair", 0, 4, bad)
+
+
+@pytest.mark.parametrize(
+    "target", ["vector_field", "khatib", "cbf", "shield:vector_field"]
+)
+def test_the_analytic_laws_refill_and_give_the_records_of_single_episodes(target):
+    pytest.importorskip("baselines")
+    from formation_env.policy import load_controller
+
+    env = formation_env.vector_env(2, autoreset=False, scenario="pair", **ENV)
+    assert refills(load_controller(target, env))
+    refilled, _ = _records(_chunk(target, "pair", 0, 5, 2))
+    assert sorted(refilled) == list(range(5))
+    assert len({r["length"] for r in refilled.values()}) > 1
+    for e in range(5):
+        alone, _ = _records(_chunk(target, "pair", e, 1))
+        assert refilled[e] == alone[e], (target, e)
+
+
+def test_a_shield_refills_only_when_its_inner_controller_does():
+    pytest.importorskip("baselines")
+    from baselines.shield import ShieldController
+
+    env = formation_env.vector_env(2, autoreset=False, scenario="triangle")
+
+    class Fixed:
+        name = "fixed"
+
+        def act_batch(self, obs):
+            return np.zeros(obs.shape[:2] + (2,), dtype=np.float32)
+
+    assert not refills(ShieldController(env, Fixed()))
+    assert refills(ShieldController(env, "vector_field"))
