@@ -14,7 +14,11 @@ and never touches OpenMP, so torch keeps the thread count it was given. Its
 workers do not run the caller's thread, though: each ``prange`` launch hands the
 work to a worker and waits, which under load costs more than the kernel itself at
 small batches. :func:`use_prange` therefore keeps one-thread cores on the serial
-kernels (the same bits) until a batch is large enough to pay for the hand-off.
+kernels (the same bits) until a batch is large enough to pay for the hand-off, and
+the task kernel's ``prange`` entry (``formation_env.kernel.task_parallel``) runs
+its serial form in the caller whenever the calling thread has one numba thread: the
+serial kernels run without reference counting and are as fast as the ``prange``
+body there, so the rule now matters only for a dynamics model's kernels.
 
 A layer the user chose (``NUMBA_THREADING_LAYER``, or ``numba.config`` before the
 first launch) is kept as it is.
