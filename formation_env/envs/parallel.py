@@ -254,7 +254,9 @@ class FormationAECEnv(conversions.parallel_to_aec_wrapper):
         if not live:
             super().step(action)
             return
-        _check_agent_action(agent, action, action_shape(self.env.task))
+        # The checked copy is buffered: a later change of the caller's array cannot
+        # slip past the check (the parallel step does not check these again).
+        action = _check_agent_action(agent, action, action_shape(self.env.task))
         if not self._agent_selector.is_last():
             super().step(action)
             return
@@ -271,8 +273,9 @@ class FormationAECEnv(conversions.parallel_to_aec_wrapper):
             self.env._prechecked = False
 
 
-def _check_agent_action(agent: str, action: Any, shape: tuple = (2,)) -> None:
-    value = real_array(action, f"action of {agent}")
+def _check_agent_action(agent: str, action: Any, shape: tuple = (2,)) -> np.ndarray:
+    """One robot's action checked (real, its shape, finite or a valid index); a copy."""
+    value = np.array(real_array(action, f"action of {agent}"))
     if value.shape != shape:
         what = "[ax, ay] in [-1, 1]" if shape else "one index 0..8"
         raise ValueError(
@@ -281,12 +284,13 @@ def _check_agent_action(agent: str, action: Any, shape: tuple = (2,)) -> None:
         )
     if not shape:
         to_continuous(value[None], 1, 1)  # an integer in range, or a clear error
-        return
+        return value
     if not np.isfinite(value).all():
         raise ValueError(
             f"action of {agent} is not finite: {value.tolist()}; actions must be "
             f"finite numbers in [-1, 1] (nothing was buffered; act again)"
         )
+    return value
 
 
 def raw_env(**kwargs: Any) -> FormationAECEnv:
