@@ -185,8 +185,10 @@ def _what_arguments(what: argparse._ArgumentGroup) -> None:
         "--batch-size",
         type=int,
         metavar="B",
-        help=f"episodes stepped together per chunk (default {STANDARD_BATCH_SIZE}; "
-        f"part of the results' identity)",
+        help=f"episodes stepped together: learned controllers run in fixed groups "
+        f"of B (default {STANDARD_BATCH_SIZE}; part of their results' identity); the "
+        f"analytic laws refill a finished slot with the next episode, B slots "
+        f"(default: by team size, same records whatever B)",
     )
 
 
@@ -335,7 +337,7 @@ def _config(args: argparse.Namespace) -> BenchConfig:
     elif args.quick:
         kwargs["episodes"] = QUICK_EPISODES
     if args.batch_size is not None:
-        kwargs["batch_size"] = args.batch_size
+        kwargs["batch_size"] = kwargs["refill_batch_size"] = args.batch_size
     elif args.quick:
         kwargs["batch_size"] = QUICK_EPISODES
     config = BenchConfig(**kwargs).with_params(overrides)

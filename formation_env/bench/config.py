@@ -169,7 +169,13 @@ class BenchConfig:
         scenarios: scenario names (see ``formation_env.SCENARIOS``).
         episodes: episodes per scenario (fixed-start scenarios run one).
         seed: base seed; episode ``e`` starts from ``seed + e``.
-        batch_size: episodes per ``vector_env`` chunk.
+        batch_size: episodes per fixed group, for a controller whose actions depend
+            on the batch around them (a learned one: part of the results' identity).
+        refill_batch_size: environments stepped together for a controller that
+            declares ``reset_envs`` (the analytic laws), whose finished environments
+            start the row's next episode (``formation_env.rollout.rollout_seeds``):
+            its records do not depend on it. None picks it by team size
+            (``formation_env.bench.runner.default_batch_size``).
         env: extra environment keyword arguments (JSON values), the same for all.
         trace_episodes: episodes per row whose trajectories are kept for plots.
     """
@@ -181,6 +187,7 @@ class BenchConfig:
     batch_size: int = STANDARD_BATCH_SIZE
     env: dict = field(default_factory=dict)
     trace_episodes: int = 3
+    refill_batch_size: int | None = None
 
     def __post_init__(self) -> None:
         if not self.controllers:
@@ -210,8 +217,11 @@ class BenchConfig:
             ("batch_size", 1, MAX_BATCH_SIZE),
             ("seed", 0, MAX_SEED),
             ("trace_episodes", 0, MAX_EPISODES),
+            ("refill_batch_size", 1, MAX_BATCH_SIZE),
         ):
             value = getattr(self, name)
+            if name == "refill_batch_size" and value is None:
+                continue
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
             if value > high:

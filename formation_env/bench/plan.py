@@ -18,13 +18,14 @@ from typing import Any
 from formation_env._files import json_safe, sha256_file
 from formation_env.bench.config import PREFERRED_ORDER, BenchConfig, ControllerSpec
 from formation_env.bench.layout import ResultsLayout
-from formation_env.bench.runner import Chunk
+from formation_env.bench.runner import Chunk, default_batch_size
 from formation_env.policy import (
     EntryPointError,
     available_controllers,
     load_controller,
     resolve,
 )
+from formation_env.rollout import refills
 
 __all__ = ["Row", "default_controllers", "probe", "plan", "interleave"]
 
@@ -69,6 +70,8 @@ class Row:
         params: the controller's parameters as JSON values.
         models: the model files it loaded, ``[{"path", "sha256"}]``.
         max_cycles: steps of a full episode.
+        batch: environments stepped together for a controller that refills a
+            finished slot with the row's next episode; None for fixed groups.
     """
 
     spec: ControllerSpec
@@ -81,6 +84,7 @@ class Row:
     params: dict | None = None
     models: list[dict[str, str]] = field(default_factory=list)
     max_cycles: int = 1
+    batch: int | None = None
 
     @property
     def episode_work(self) -> int:
@@ -158,13 +162,21 @@ def _unavailable(target: str) -> str | None:
     return None
 
 
-def _build(row: Row, task: Any, hashes: dict[Path, str]) -> None:
-    """Build the row's controller once: its status, parameters and model hashes."""
+def _build(
+    row: Row, task: Any, hashes: dict[Path, str], refill_batch: int | None
+) -> None:
+    """Build the row's controller once: status, parameters, model hashes, batch.
+
+    The batch (environments stepped together) is set only for a controller that
+    refills (:func:`formation_env.rollout.refills`); the others run fixed groups.
+    """
     spec = row.spec
     try:
         controller = load_controller(spec.target, task, **spec.params)
         row.privileged = bool(getattr(controller, "privileged", False))
         row.params = json_safe(getattr(controller, "params", spec.params))
+        if refills(controller):
+            row.batch = refill_batch or default_batch_size(row.n_agents, controller)
     except Exception as error:  # noqa: BLE001 - recorded in the row
         status = "unavailable" if _means_unavailable(error) else "failed"
         row.status, row.error = status, f"{type(error).__name__}: {error}"
@@ -205,7 +217,7 @@ def probe(config: BenchConfig) -> dict[RowKey, Row]:
             if unavailable:
                 row.status, row.error = "unavailable", unavailable
                 continue
-            _build(row, task, hashes)
+            _build(row, task, hashes, config.refill_batch_size)
     return rows
 
 
@@ -219,7 +231,7 @@ def _chunk(
 ) -> Chunk | None:
     """The chunk of ``row`` from episode ``first``, or ``None`` if nothing is left."""
     spec, scenario = row.spec, row.scenario
-    count = min(config.batch_size, row.episodes - first)
+    count = min(_span(config, row), row.episodes - first)
     episodes = range(first, first + count)
     missing = frozenset(e for e in episodes if (spec.label, scenario, e) not in done)
     traced = frozenset(
@@ -243,7 +255,16 @@ def _chunk(
         missing,
         traced,
         config.row_id(spec.label, scenario, [m["sha256"] for m in row.models]),
+        row.batch,
     )
+
+
+def _span(config: BenchConfig, row: Row) -> int:
+    """Episodes per chunk: a fixed group, or for a refilled row at least one batch
+    (its slots start the chunk's next episodes as they finish)."""
+    if row.batch is None:
+        return config.batch_size
+    return max(config.batch_size, row.batch)
 
 
 def plan(
@@ -267,7 +288,7 @@ def plan(
             row = rows[(spec.label, scenario)]
             if row.status != "ok":
                 continue
-            for first in range(0, row.episodes, config.batch_size):
+            for first in range(0, row.episodes, _span(config, row)):
                 chunk = _chunk(config, row, first, done, layout, len(chunks))
                 if chunk is not None:
                     chunks.append(chunk)
