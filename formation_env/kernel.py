@@ -4,10 +4,11 @@ After a dynamics model has moved the robots (``formation_env.dynamics``), one pa
 per environment computes, from the true poses, every per-step metric of
 docs/environment.md, "Metrics" (front points, pairwise distances, formation errors,
 collisions), the rewards and terminations, the episode accumulators, and writes the
-observation from the measured (optionally noisy) poses. The loop over environments is ``prange`` in
-:func:`task_parallel` and a plain loop in :func:`task_serial`; both run the same
-per-environment code (:func:`_task_env`), so one environment of a batch and a lone
-environment compute the same numbers, bit for bit.
+observation from the measured (optionally noisy) poses. The loop over environments
+is ``prange`` in :func:`task_parallel` (on more than one thread) and a plain loop in
+:func:`task_serial` (compiled without reference counting, see ``SERIAL``); both run
+the same per-environment code (:func:`_task_env`), so one environment of a batch and
+a lone environment compute the same numbers, bit for bit.
 
 Array layouts (``B`` environments, ``n`` robots, ``m = n - 1`` others per robot, in
 the cyclic order ``j = (i + k + 1) % n`` of the observation). State is packed into
