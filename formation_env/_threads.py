@@ -14,11 +14,9 @@ and never touches OpenMP, so torch keeps the thread count it was given. Its
 workers do not run the caller's thread, though: each ``prange`` launch hands the
 work to a worker and waits, which under load costs more than the kernel itself at
 small batches. :func:`use_prange` therefore keeps one-thread cores on the serial
-kernels (the same bits) until a batch is large enough to pay for the hand-off, and
-the task kernel's ``prange`` entry (``formation_env.kernel.task_parallel``) runs
-its serial form in the caller whenever the calling thread has one numba thread: the
-serial kernels run without reference counting and are as fast as the ``prange``
-body there, so the rule now matters only for a dynamics model's kernels.
+kernels (the same bits), which run without reference counting (``_nrt=False``) and
+are as fast as the ``prange`` bodies or faster at every batch size measured, so no
+one-thread core hands its work to the pool.
 
 A layer the user chose (``NUMBA_THREADING_LAYER``, or ``numba.config`` before the
 first launch) is kept as it is.
@@ -30,20 +28,24 @@ import os
 
 import numba
 
-__all__ = ["configure", "threading_layer", "use_prange", "ONE_THREAD_PRANGE_MIN"]
+__all__ = ["configure", "threading_layer", "use_prange"]
 
 LAYER = "workqueue"
 """The layer chosen when the user has not chosen one."""
 
-ONE_THREAD_PRANGE_MIN = 1024
-"""Robots in a batch (``num_envs * n``) from which one thread runs the ``prange``
-kernels under the ``workqueue`` layer. Below it the hand-off to a worker costs more
-than numba's better code for ``prange`` loops gains. Measured on a lightly loaded
-machine (serial vs ``prange`` agent-steps/s): 1.77 vs 1.11 M at 64 x 3, 2.27 vs 2.02 M
-at 128 x 3, 2.84 vs 2.53 M at 64 x 10 and 2.01 vs 1.65 M at 16 x 30, but 2.91 vs
-4.73 M at 512 x 3, 3.36 vs 3.72 M at 128 x 10, 3.09 vs 6.13 M at 1024 x 3 and 3.13 vs
-7.84 M at 8192 x 3. Under heavy load the crossover moved up (0.1x to 0.7x at 64 to
-1024 teams of 10)."""
+ONE_THREAD_SERIAL_RATES = {
+    (64, 3): (3.19, 1.41),
+    (128, 10): (6.05, 3.93),
+    (1024, 3): (8.77, 5.63),
+    (1024, 10): (7.37, 5.37),
+    (8192, 3): (9.59, 8.98),
+    (8192, 10): (6.98, 6.97),
+}
+"""Why one thread always takes the serial kernels: M agent-steps/s of
+``vector_env(B, n_agents=n)`` on one thread, ``(B, n): (serial, prange)``, with the
+serial kernels compiled without reference counting (best of 5, 2-core machine at
+load 2.4). Before ``_nrt=False`` the serial loop was 3x slower and the ``prange``
+kernels won from 1024 robots."""
 
 
 def _launched() -> bool:
@@ -80,26 +82,19 @@ def threading_layer() -> str:
     return str(numba.config.THREADING_LAYER).lower()
 
 
-def use_prange(num_envs: int, n_agents: int, num_threads: int, min_envs: int) -> bool:
+def use_prange(num_envs: int, num_threads: int) -> bool:
     """Whether a core runs the ``prange`` kernels (both kinds give the same bits).
 
     Args:
         num_envs: environments in the batch.
-        n_agents: robots per environment.
         num_threads: numba threads the core was asked for.
-        min_envs: the batch size from which the ``prange`` kernels pay on one
-            OpenMP thread (which runs the work in the caller's thread).
 
     Returns:
-        ``True`` for the ``prange`` kernels.
+        ``True`` for the ``prange`` kernels: more than one thread and more than one
+        environment to spread over them (one thread always runs the serial kernels,
+        :data:`ONE_THREAD_SERIAL_RATES`).
     """
-    if num_envs <= 1:
-        return False
-    if num_threads > 1:
-        return True
-    if threading_layer() in ("omp", "tbb"):
-        return num_envs >= min_envs
-    return num_envs * n_agents >= ONE_THREAD_PRANGE_MIN
+    return num_envs > 1 and num_threads > 1
 
 
 # Before any kernel of the package can launch: ``formation_env/__init__.py`` imports

@@ -68,8 +68,6 @@ __all__ = [
 
 from formation_env.metrics import BUILTIN_NAMES as EPISODE_KEYS  # noqa: E402
 
-PARALLEL_MIN_ENVS = 8
-"""Batches of this many environments or more run the ``prange`` kernels."""
 _PARALLEL_LOCK = threading.Lock()
 """Held while a ``prange`` kernel runs: another Python thread runs the serial one."""
 
@@ -249,11 +247,11 @@ class FormationCore(ResetMixin, GuardMixin, ResultsMixin):
     def _select_kernels(self) -> None:
         """The serial kernels, and the ``prange`` ones for batches.
 
-        numba compiles the ``prange`` kernels better even on one thread (measured
-        1.6x to 1.9x faster at 8192 teams of 3), but under the ``workqueue``
-        threading layer (``formation_env._threads``) each launch hands the work to a
-        worker thread; :func:`~formation_env._threads.use_prange` says when that
-        pays. Both kinds give the same bits.
+        One thread runs the serial kernels (compiled without reference counting,
+        they are as fast as the ``prange`` bodies, and under the ``workqueue``
+        threading layer a ``prange`` launch would hand the work to a worker thread);
+        more threads run the ``prange`` ones (:func:`formation_env._threads.use_prange`).
+        Both kinds give the same bits.
         """
         if self.num_threads > 1:
             available = numba.config.NUMBA_NUM_THREADS
@@ -262,9 +260,7 @@ class FormationCore(ResetMixin, GuardMixin, ResultsMixin):
                     f"num_threads = {self.num_threads} exceeds numba's {available} "
                     f"threads; pass at most {available} (or set NUMBA_NUM_THREADS)"
                 )
-        self._parallel = _threads.use_prange(
-            self.num_envs, self.n_agents, self.num_threads, PARALLEL_MIN_ENVS
-        )
+        self._parallel = _threads.use_prange(self.num_envs, self.num_threads)
         self._task_kernels = (kernel.task_serial, kernel.task_parallel)
         self._dyn_kernels = (self.dynamics.kernel(False), self.dynamics.kernel(True))
 

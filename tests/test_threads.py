@@ -12,7 +12,7 @@ import pytest
 
 import formation_env
 from formation_env import _threads
-from formation_env.core import PARALLEL_MIN_ENVS, FormationCore
+from formation_env.core import FormationCore
 
 PROBE = """
 import json, numpy as np
@@ -61,15 +61,15 @@ def test_torch_keeps_its_thread_count_after_a_parallel_launch():
     assert out == {"layer": "workqueue", "torch": 1}
 
 
-def test_one_thread_small_batches_take_the_serial_kernels():
+def test_one_thread_takes_the_serial_kernels_at_every_batch_size():
     small = FormationCore(16, n_agents=3)
     assert not small._parallel
     two = 2 if formation_env._threads.numba.config.NUMBA_NUM_THREADS >= 2 else 1
     many = FormationCore(16, n_agents=3, num_threads=two)
     assert many._parallel == (two > 1)
-    assert _threads.use_prange(1024, 3, 1, PARALLEL_MIN_ENVS)
-    assert not _threads.use_prange(64, 10, 1, PARALLEL_MIN_ENVS)
-    assert not _threads.use_prange(1, 30, 4, PARALLEL_MIN_ENVS)
+    assert not _threads.use_prange(8192, 1)
+    assert _threads.use_prange(2, 2)
+    assert not _threads.use_prange(1, 4)
 
 
 @pytest.mark.parametrize("kwargs", [dict(scenario="crowd10"), dict(n_agents=3)])

@@ -74,7 +74,10 @@ def advance_env(b, actions, poses, rs, delay, noise, params):
 
 # A serial and a prange loop over the same per-environment code: two module-level
 # functions (not one factory), because numba caches compiled code per function.
-@njit(cache=True, error_model="numpy")
+# No reference counting in the serial loop (``_nrt=False``, as the task kernel's
+# ``SERIAL``): numba counts every inlined helper's array arguments in and out per
+# environment otherwise, which tripled its cost at small batches; the bits are equal.
+@njit(cache=True, error_model="numpy", _nrt=False)
 def advance_serial(active, actions, poses, extra, rs, delay, noise, params):  # noqa: D103
     for b in range(poses.shape[0]):
         if active[b]:
