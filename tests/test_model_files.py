@@ -29,6 +29,11 @@ from baselines.vector_field import VectorFieldParams  # noqa: E402
 torch.set_num_threads(1)
 
 
+FIELDS_ADDED_LATER = {"degree_normalised": False}
+"""Base-law parameters newer than some shipped models, with the default that keeps the
+law those models were trained with."""
+
+
 def copy_model(tmp_path, key=("pair", "ppo"), name="model"):
     return model_helpers.copy_model(tmp_path, key, name)
 
@@ -45,8 +50,13 @@ def test_shipped_metadata_records_task_and_checksum(key):
         )
         assert (meta["task"]["dt"], meta["task"]["u_max"]) == (task.dt, task.u_max)
         if meta["algo"] == "residual_ppo":
-            fields = dataclasses.fields(VectorFieldParams)
-            assert set(meta["base_params"]) == {f.name for f in fields}
+            fields = {f.name: f for f in dataclasses.fields(VectorFieldParams)}
+            assert set(meta["base_params"]) <= set(fields)
+            # A field added after the model shipped takes its default, which must
+            # leave the trained base law as it was.
+            later = set(fields) - set(meta["base_params"])
+            assert later <= set(FIELDS_ADDED_LATER), later
+            assert all(fields[k].default == FIELDS_ADDED_LATER[k] for k in later)
         return
     task = formation_env.vector_env(1, scenario=meta["scenario"]).task
     record = meta["task"]
