@@ -21,7 +21,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from baselines.geometry import ACTIVE_TOL, COINCIDENT_FRACTION
+from baselines.geometry import ACTIVE_TOL, COINCIDENT_FRACTION, degree_gain
+from baselines.qp import daqp_qp
 
 __all__ = [
     "cbf_filter_velocity",
@@ -214,8 +215,6 @@ def vector_field_velocity(
     Returns:
         ``(..., 2)`` [m/s] the normalised front-point velocity.
     """
-    from baselines.vector_field import degree_gain
-
     lead, arrays = _rows(fe, rel, desired, obstacles, mask)
     graph = _NO_GRAPH
     if params.degree_normalised:
@@ -421,7 +420,7 @@ def cbf_velocity(fe, rel, desired, params, d, obstacles=None, mask=None) -> NDAr
 
     The nominal input, the constraints, the feasibility test and the one- and
     two-constraint closed forms run compiled; the rows they leave (conflicting
-    constraints, degenerate geometry: rare) go to ``baselines.cbf._daqp`` as in the
+    constraints, degenerate geometry: rare) go to ``baselines.qp.daqp_qp`` as in the
     numpy form.
 
     Args:
@@ -436,8 +435,6 @@ def cbf_velocity(fe, rel, desired, params, d, obstacles=None, mask=None) -> NDAr
     Returns:
         ``(..., 2)`` [m/s] the filtered velocity, ``||u|| <= mu``.
     """
-    from baselines.cbf import _daqp
-
     lead, arrays = _rows(fe, rel, desired, obstacles, mask)
     rows, total = arrays[0].shape[0], arrays[1].shape[1] + arrays[3].shape[1]
     margin = params.obstacle_margin or 0.5 * d
@@ -447,7 +444,7 @@ def cbf_velocity(fe, rel, desired, params, d, obstacles=None, mask=None) -> NDAr
     a, b = np.empty((rows, total, 2)), np.empty((rows, total))
     _cbf(*arrays, tuple(float(g) for g in gains), out, how, a, b)
     for r in np.flatnonzero(how == 3):
-        u, _ = _daqp(out[r].copy(), a[r], b[r])
+        u, _ = daqp_qp(out[r].copy(), a[r], b[r])
         speed = np.sqrt(u @ u)
         out[r] = u * min(1.0, params.mu / max(speed, 1e-300))
     return out.reshape(lead + (2,))
@@ -511,8 +508,6 @@ def cbf_filter_velocity(
     Returns:
         ``(..., 2)`` [m/s] the filtered velocity.
     """
-    from baselines.cbf import _daqp
-
     u_nom = np.asarray(u_nom, np.float64)
     lead, arrays = _rows(u_nom, rel, desired, obstacles, mask)
     out = arrays[0].copy()
@@ -523,10 +518,10 @@ def cbf_filter_velocity(
     gains = (0.0, float(gamma), 1.0, 1.0, float(d), float(margin))
     _cbf(no_fe, *arrays[1:], gains, out, how, a, b)
     for r in np.flatnonzero(how == 3):
-        out[r] = _daqp(arrays[0][r], a[r], b[r])[0]
+        out[r] = daqp_qp(arrays[0][r], a[r], b[r])[0]
     if turn > 0.0 and total:
         turned = np.empty_like(out)
         _unstall(arrays[0], out, a, b, float(turn), float(stall), turned, how)
         for r in np.flatnonzero(how == 3):
-            out[r] = _daqp(turned[r], a[r], b[r])[0]
+            out[r] = daqp_qp(turned[r], a[r], b[r])[0]
     return out.reshape(lead + (2,))

@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from baselines.geometry import ACTIVE_TOL, normalise, separations
+from baselines.qp import daqp_qp as _daqp
 from baselines.vector_field import check_gains, check_margin, obstacle_separations
 
 __all__ = [
@@ -247,27 +248,6 @@ def _two_active(
     best = np.argmin(gap, axis=-1)
     found = np.isfinite(gap[np.arange(p), best])
     return cand[np.arange(p), best], found
-
-
-def _daqp(
-    u_nom: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], int]:
-    import daqp  # imported lazily: only degenerate or conflicting problems need it
-
-    h = np.eye(2)
-    lower = np.full(b.shape, -1e30)
-    sense = np.zeros(b.shape, np.int32)
-    # DAQP needs writable C-contiguous buffers; the batch arrays may be broadcast views.
-    a = np.array(a, np.float64, order="C")
-    b = np.array(b, np.float64)
-    f = -np.array(u_nom, np.float64)
-    x, _, flag, _ = daqp.solve(h, f, a, b, lower, sense)
-    if flag == 1:
-        return np.asarray(x, np.float64), 3
-    x, _, flag, _ = daqp.solve(h, f, a, np.maximum(b, 0.0), lower, sense)
-    if flag == 1:
-        return np.asarray(x, np.float64), 4
-    return np.zeros(2), 4
 
 
 def all_constraints(

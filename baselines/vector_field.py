@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from baselines.geometry import COINCIDENT_FRACTION, normalise, separations
+from baselines.geometry import COINCIDENT_FRACTION, degree_gain, normalise, separations
 
 __all__ = [
     "FOCUS",
@@ -278,35 +278,6 @@ def repulsive_field(
     e, r2 = separations(relative_positions, desired_relative_positions, d)
     scale = repulsion_scale(r2, d, epsilon)
     return np.einsum("...m,...mk->...k", scale, e @ FOCUS.T)
-
-
-def degree_gain(
-    k: float, neighbour_mask: ArrayLike | None, degree_normalised: bool
-) -> float | NDArray[np.float64]:
-    """The attraction gain of each robot: ``k``, or ``k / m_i`` when degree-normalised.
-
-    Args:
-        k: [1/s] the law's ``k``.
-        neighbour_mask: ``(..., m)`` 1 for graph neighbours (the observation's
-            ``neighbour_mask``); needed only when ``degree_normalised``.
-        degree_normalised: divide ``k`` by the degree ``m_i = sum_j mask_ij``.
-
-    Returns:
-        ``k`` (a float), or ``(..., 1)`` [1/s] ``k / max(m_i, 1)`` (a robot without
-        neighbours has ``phi_i = 0``: any gain gives no attraction).
-
-    Raises:
-        ValueError: ``degree_normalised`` without a ``neighbour_mask``.
-    """
-    if not degree_normalised:
-        return k
-    if neighbour_mask is None:
-        raise ValueError(
-            "degree_normalised=True divides k by each robot's graph degree: pass "
-            "neighbour_mask (the observation's neighbour_mask field)"
-        )
-    degree = np.sum(np.asarray(neighbour_mask, np.float64), axis=-1)
-    return (k / np.maximum(degree, 1.0))[..., None]
 
 
 def composite_field(
