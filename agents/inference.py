@@ -15,7 +15,7 @@ pooling, in float32 as torch does. Two things make it the controllers' act path:
   call) runs, so inference never waits in an OpenMP barrier for a core that another
   process holds.
 
-The torch modules stay the definition: ``tests/test_inference.py`` checks every
+The torch modules stay the definition: ``tests/agents/test_inference.py`` checks every
 shipped model against SB3's ``policy._predict(deterministic=True)`` to 1e-5.
 A policy of another shape (other extractors, activations or action heads) gets
 ``None`` from :func:`compile_policy`, and the caller keeps SB3's path.
@@ -60,7 +60,7 @@ _Q0, _Q2, _Q4, _Q6 = _TANH_Q
 
 @njit(cache=True, fastmath={"contract"})
 def _tanh(x):  # pragma: no cover - compiled
-    """float32 tanh, within 4e-7 of torch's (checked by tests/test_inference.py).
+    """float32 tanh, within 4e-7 of torch's (checked by tests/agents/test_inference.py).
 
     Multiply-adds may fuse (``contract``): the polynomials take half the operations.
     """

@@ -2,7 +2,7 @@
 
 The numpy functions of :mod:`baselines.vector_field`, :mod:`baselines.khatib` and
 :mod:`baselines.geometry` are the readable reference; the kernels here compute the
-same velocities (to 1e-12, checked by ``tests/test_baselines_kernels.py``) in one
+same velocities (to 1e-12, checked by ``tests/baselines/test_baselines_kernels.py``) in one
 serial loop over the robots of a batch, without the temporaries of the array form:
 the coincidence floor of :func:`~baselines.geometry.separations`, the repulsion of
 eq. (9) (or of eq. (6) / eq. (8)), the obstacles' foci, and the Sec. 5

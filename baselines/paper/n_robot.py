@@ -36,7 +36,7 @@ direction, so it changes no sign. Hence:
   (:func:`critical_degree` with ``degree_normalised``).
 
 ``docs/paper_findings.md``, section 5, gives the numbers for the
-standard suite; ``tests/test_n_robot.py`` checks every statement against the law
+standard suite; ``tests/baselines/test_n_robot.py`` checks every statement against the law
 itself (:func:`baselines.vector_field.composite_field`).
 """
 

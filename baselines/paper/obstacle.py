@@ -16,7 +16,7 @@ changes is that ``||g||`` need not equal ``D``: a goal beyond the obstacle has
 ``outside``), so the pair tools (equilibria, Jacobians, the Filippov solver, phase
 portraits) serve it unchanged.
 
-Findings, checked numerically by ``tests/test_paper_obstacle.py``:
+Findings, checked numerically by ``tests/baselines/test_paper_obstacle.py``:
 
 - ``epsilon_o = 0``: inside the circle ``D`` an undesired equilibrium remains for every
   goal, a saddle, at ``z = k (k I - a R)^-1 g`` with ``a = eta_o V`` solving

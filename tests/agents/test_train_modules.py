@@ -17,7 +17,7 @@ from agents.algorithms import Algorithm, algo_names, build_model, split_algo  # 
 from agents.suite import training_env  # noqa: E402
 from agents.train_config import TrainConfig, make_train_config  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TRAINER = [
     "train",
     "train_config",

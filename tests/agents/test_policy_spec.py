@@ -15,7 +15,7 @@ from agents.controller import load_model
 from agents.policy_spec import policy_spec
 from agents.train import TrainConfig
 
-PRETRAINED = Path(__file__).resolve().parents[1] / "agents" / "pretrained"
+PRETRAINED = Path(__file__).resolve().parents[2] / "agents" / "pretrained"
 
 
 def _zip_kwargs(name: str) -> dict:

@@ -303,7 +303,7 @@ def test_the_built_in_entry_points_name_the_registered_classes():
     tomllib = pytest.importorskip("tomllib")
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     project = tomllib.loads((root / "pyproject.toml").read_text(encoding="utf-8"))
     group = project["project"]["entry-points"][ENTRY_POINT_GROUP]
     assert set(group) == set(BUILTIN)

@@ -234,7 +234,7 @@ def test_the_docs_hold_the_generated_options_and_presets_tables():
 
     from agents.train import PRESETS, options_markdown, presets_markdown
 
-    page = (Path(__file__).parents[1] / "docs" / "training.md").read_text()
+    page = (Path(__file__).parents[2] / "docs" / "training.md").read_text()
     assert options_markdown() in page and presets_markdown() in page
     presets = presets_markdown()
     for scenario, algo in PRESETS:
