@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import formation_env.bench
 from formation_env.bench import (
     BenchConfig,
     ControllerSpec,
@@ -36,7 +37,8 @@ from formation_env.bench.provenance import git_commit, package_versions
 from formation_env.bench.storage import atomic_write_text, hold_folder
 
 TESTS = Path(__file__).resolve().parent
-BENCH = TESTS.parent / "formation_env" / "bench"
+BENCH = Path(formation_env.bench.__file__).parent
+assert (BENCH / "plots.py").is_file(), BENCH  # the checks below read these sources
 P = ControllerSpec("p", "bench_helpers:Proportional")
 R = ControllerSpec("r", "bench_helpers:Repulsive")
 SHORT = {"max_cycles": 200}
