@@ -465,7 +465,7 @@ def _unstall(u_nom, out, a, b, turn, stall, turned, how):  # pragma: no cover
         ux, uy = u_nom[r, 0], u_nom[r, 1]
         speed = np.sqrt(ux * ux + uy * uy)
         kept = np.sqrt(out[r, 0] * out[r, 0] + out[r, 1] * out[r, 1])
-        if not (speed > 0.0 and kept < stall * speed):
+        if not (turn[r] > 0.0 and speed > 0.0 and kept < stall * speed):
             continue
         tx, ty = 0.0, 0.0
         for j in range(total):
@@ -477,7 +477,7 @@ def _unstall(u_nom, out, a, b, turn, stall, turned, how):  # pragma: no cover
         length = np.sqrt(tx * tx + ty * ty)
         if not length > 0.0:
             continue
-        gain = turn * speed / length
+        gain = turn[r] * speed / length
         vx, vy = ux + gain * tx, uy + gain * ty
         turned[r, 0], turned[r, 1] = vx, vy
         how[r], wx, wy = _project_row(vx, vy, a[r], b[r], scale, slack)
@@ -502,13 +502,15 @@ def cbf_filter_velocity(
         obstacles: ``(..., K, 3)`` [m] observed discs, or ``None``.
         mask: ``(..., K)`` their mask.
         margin: [m] clearance kept from a disc's edge.
-        turn: [-] tangential term for stalled robots (0: none).
+        turn: [-] tangential term for stalled robots (0: none), one value or one
+            per robot ``(...)``.
         stall: [-] kept speed fraction below which a robot is stalled.
 
     Returns:
         ``(..., 2)`` [m/s] the filtered velocity.
     """
     u_nom = np.asarray(u_nom, np.float64)
+    turn = np.broadcast_to(np.asarray(turn, np.float64), u_nom.shape[:-1]).ravel()
     lead, arrays = _rows(u_nom, rel, desired, obstacles, mask)
     out = arrays[0].copy()
     rows, total = out.shape[0], arrays[1].shape[1] + arrays[3].shape[1]
@@ -519,9 +521,9 @@ def cbf_filter_velocity(
     _cbf(no_fe, *arrays[1:], gains, out, how, a, b)
     for r in np.flatnonzero(how == 3):
         out[r] = daqp_qp(arrays[0][r], a[r], b[r])[0]
-    if turn > 0.0 and total:
+    if total and turn.size and turn.max() > 0.0:
         turned = np.empty_like(out)
-        _unstall(arrays[0], out, a, b, float(turn), float(stall), turned, how)
+        _unstall(arrays[0], out, a, b, turn, float(stall), turned, how)
         for r in np.flatnonzero(how == 3):
             out[r] = daqp_qp(turned[r], a[r], b[r])[0]
     return out.reshape(lead + (2,))

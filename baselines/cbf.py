@@ -320,7 +320,8 @@ def unstall_nominal(
         u_safe: ``(..., 2)`` [m/s] their filtered velocities.
         a: ``(..., M, 2)`` the constraint normals.
         b: ``(..., M)`` their bounds.
-        turn: [-] size of the tangential term as a multiple of ``||u_nom||``.
+        turn: [-] size of the tangential term as a multiple of ``||u_nom||``, one
+            value or one per robot ``(...)`` (0: that robot is never turned).
         stall: [-] the kept fraction of the nominal speed below which a robot is
             stalled.
 
@@ -341,7 +342,8 @@ def unstall_nominal(
     tx = np.einsum("...m,...m->...", weight, a[..., 1])
     ty = np.einsum("...m,...m->...", -weight, a[..., 0])
     length = np.sqrt(tx * tx + ty * ty)
-    stalled = (speed > 0.0) & (kept < stall * speed) & (length > 0.0)
+    turn = np.asarray(turn, np.float64)
+    stalled = (turn > 0.0) & (speed > 0.0) & (kept < stall * speed) & (length > 0.0)
     gain = np.where(stalled, turn * speed / np.where(length > 0.0, length, 1.0), 0.0)
     turned = u_nom + gain[..., None] * np.stack((tx, ty), axis=-1)
     return turned, stalled
@@ -357,7 +359,7 @@ def cbf_filter(
     obstacle_mask: ArrayLike | None = None,
     *,
     obstacle_margin: float | None = None,
-    turn: float = 0.0,
+    turn: float | ArrayLike = 0.0,
     stall: float = 0.0,
     reference: bool = False,
 ) -> NDArray[np.float64]:
@@ -378,7 +380,8 @@ def cbf_filter(
         obstacles: ``(..., K, 3)`` [m] observed discs, or ``None`` for none.
         obstacle_mask: ``(..., K)`` their mask.
         obstacle_margin: [m] clearance kept from a disc's edge; None takes ``d / 2``.
-        turn: [-] tangential term of :func:`unstall_nominal` (0: none).
+        turn: [-] tangential term of :func:`unstall_nominal` (0: none), one value
+            or one per robot ``(...)``.
         stall: [-] kept speed fraction below which a robot is stalled.
         reference: the numpy composition (:func:`all_constraints`,
             :func:`project_qp`, :func:`unstall_nominal`).
@@ -399,9 +402,10 @@ def cbf_filter(
         obstacles, obstacle_mask, margin,
     )  # fmt: skip
     u = project_qp(u_nom, a, b)[0]
-    if turn <= 0.0:
-        return u
     lead = u.shape[:-1]
+    turn = np.broadcast_to(np.asarray(turn, np.float64), lead)
+    if not np.any(turn > 0.0):
+        return u
     a = np.broadcast_to(a, lead + a.shape[-2:])
     b = np.broadcast_to(b, lead + b.shape[-1:])
     turned, stalled = unstall_nominal(u_nom, u, a, b, turn, stall)

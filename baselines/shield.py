@@ -20,7 +20,11 @@ counter-clockwise tangents of the active barriers, and is filtered again. Like t
 paper's unstable focus (the jump ``epsilon`` of Prop. 2 makes robots slide around
 each other's circles, counter-clockwise), it turns a head-on stop into a pass on the
 same side; the barriers are kept as before, since the turned nominal goes through
-the same filter. No state and no randomness: same observations, same actions.
+the same filter. A robot within ``settled`` of its slot (``||phi_i|| <= settled``) is
+never turned: there the barrier it presses on is a neighbour at its own slot, and
+circling it keeps a tight formation moving (a livelock: 41 % of the triangle's
+episodes of ``shield:residual_ppo`` with every robot turned, none with the gate).
+No state and no randomness: same observations, same actions.
 
 What it guarantees, and under which dynamics:
 
@@ -81,12 +85,14 @@ class ShieldController(BatchController):
             controller's speed (0: no deadlock resolution).
         stall: [-] a robot is stalled when the filter keeps less than this fraction
             of its inner controller's speed.
+        settled: [m] a robot whose formation error ``||phi_i||`` is at most this is
+            never turned (it is at its slot; 0: turn every stalled robot).
         name: label for tables (default ``shield:<inner>``).
         **inner_params: parameters of the inner controller, when given by name.
 
     Raises:
         ValueError: ``action_type="unicycle"`` (the shield filters front-point
-            velocities), or a negative ``margin`` / ``turn``, a non-positive
+            velocities), or a negative ``margin`` / ``turn`` / ``settled``, a non-positive
             ``gamma`` / ``obstacle_margin``, a ``stall`` outside ``[0, 1]``.
     """
 
@@ -99,6 +105,7 @@ class ShieldController(BatchController):
         obstacle_margin: float | None = None,
         turn: float = 1.0,
         stall: float = 0.25,
+        settled: float = 0.02,
         name: str | None = None,
         **inner_params: Any,
     ) -> None:
@@ -109,7 +116,7 @@ class ShieldController(BatchController):
                 f"the shield filters front-point velocities; this env has "
                 f"action_type={task.action_type!r}; use action_type='front_point'"
             )
-        _check_gains(gamma, margin, obstacle_margin, turn, stall)
+        _check_gains(gamma, margin, obstacle_margin, turn, stall, settled)
         if gamma * task.dt > 1.0:
             warnings.warn(
                 f"gamma * dt = {gamma * task.dt:.3g} > 1: the discrete-time barrier "
@@ -131,6 +138,7 @@ class ShieldController(BatchController):
         self.d = float(task.d) + self.margin
         self.obstacle_margin = float(obstacle_margin or 0.5 * task.d)
         self.turn, self.stall = float(turn), float(stall)
+        self.settled = float(settled)
         self.name = name or f"shield:{inner_name}"
         self.privileged = bool(getattr(inner, "privileged", False))
         self.params = {
@@ -141,6 +149,7 @@ class ShieldController(BatchController):
             "obstacle_margin": self.obstacle_margin,
             "turn": self.turn,
             "stall": self.stall,
+            "settled": self.settled,
         }
         # The benchmark hashes a learned inner controller's model file.
         model = self.params["inner_params"].get("model")
@@ -184,9 +193,12 @@ class ShieldController(BatchController):
         obs = np.asarray(observations)
         rel, desired = self._others(obs)
         discs, mask = self._discs(obs)
+        phi = self.layout.get(obs, "formation_error").astype(np.float64)
+        far = np.sqrt(np.einsum("...k,...k->...", phi, phi)) > self.settled
         safe = cbf_filter(
             u, rel, desired, self.d, self.gamma, discs, mask,
-            obstacle_margin=self.obstacle_margin, turn=self.turn, stall=self.stall,
+            obstacle_margin=self.obstacle_margin, turn=np.where(far, self.turn, 0.0),
+            stall=self.stall,
         ) / u_max  # fmt: skip
         # Scale (never clip per component) back into the box: a scaled vector keeps
         # every half-plane constraint through the origin's side.
@@ -205,6 +217,7 @@ def _check_gains(
     obstacle_margin: float | None,
     turn: float,
     stall: float,
+    settled: float,
 ) -> None:
     """Refuse gains of the wrong sign or range, naming each and its fix."""
     bad = []
@@ -223,6 +236,11 @@ def _check_gains(
         bad.append(f"turn must be >= 0 (0: no deadlock resolution), got turn={turn!r}")
     if not (np.isfinite(stall) and 0 <= stall <= 1):
         bad.append(f"stall must lie in [0, 1], got stall={stall!r}")
+    if not (np.isfinite(settled) and settled >= 0):
+        bad.append(
+            f"settled must be >= 0 [m] (0: turn every stalled robot), got "
+            f"settled={settled!r}"
+        )
     if bad:
         raise ValueError("; ".join(bad))
 

@@ -176,11 +176,15 @@ def test_shield_filter_kernel_on_real_observations(kwargs):
         obs, *_ = env.step(shield.filter(obs, u / env.task.u_max))
 
 
-@pytest.mark.parametrize("turn, stall", [(1.0, 0.25), (0.5, 0.9)])
+@pytest.mark.parametrize("turn, stall", [(1.0, 0.25), (0.5, 0.9), ("rows", 0.25)])
 def test_shield_filter_with_discs_and_turn_equals_reference(turn, stall):
     from baselines.cbf import all_constraints, cbf_filter, project_qp, unstall_nominal
 
     rng = np.random.default_rng(9)
+    # One gain per robot (the shield's settled robots get 0): half of them turned.
+    per_row = turn == "rows"
+    if per_row:
+        turn = np.where(rng.uniform(size=300) < 0.5, 1.0, 0.0)
     stalled_rows = 0
     for m in (1, 3, 9):
         inputs = _random_inputs(rng, 300, m, 4)
@@ -195,6 +199,11 @@ def test_shield_filter_with_discs_and_turn_equals_reference(turn, stall):
         a, b = all_constraints(inputs["rel"], inputs["desired"], D, 2.0, *world, 0.07)
         stalled = unstall_nominal(u, project_qp(u, a, b)[0], a, b, turn, stall)[1]
         stalled_rows += int(stalled.sum())
+        if per_row:
+            assert not np.any(stalled & (turn == 0.0))
+            unturned = cbf_filter(u, inputs["rel"], inputs["desired"], D, 2.0, *world,
+                                  obstacle_margin=0.07, turn=0.0, stall=stall)  # fmt: skip
+            np.testing.assert_array_equal(fast[turn == 0.0], unturned[turn == 0.0])
         # The turned rows still keep every constraint.
         slack = np.einsum("pmk,pk->pm", a, fast) - b
         feasible = np.all(b >= 0, axis=-1)

@@ -8,6 +8,7 @@ import pytest
 import formation_env
 from baselines.shield import ShieldController
 from formation_env.policy import BatchController, load_controller
+from formation_env.rollout import rollout
 
 
 class _Rush(BatchController):
@@ -169,6 +170,22 @@ def test_the_turn_resolves_the_head_on_deadlock():
     assert _final_error(env, ShieldController(env, _Straight(env)), 1800) < 0.05 * d
 
 
+def test_a_settled_robot_is_not_turned_round_its_neighbour():
+    # The triangle's residual model pushes its settled robots a little into each
+    # other's barriers; turning them made the team circle (a livelock) in 41 % of the
+    # standard suite's episodes. Gated by settled, the shield forms the triangle.
+    pytest.importorskip("agents")
+    env = formation_env.vector_env(4, scenario="triangle", autoreset=False)
+    livelock = []
+    for settled in (0.0, 0.02):
+        controller = load_controller("shield:residual_ppo", env, settled=settled)
+        episodes = rollout(controller, env, seed=3)
+        livelock.append([bool(e.metrics["livelock"]) for e in episodes])
+        if settled:
+            assert all(e.metrics["success"] for e in episodes)
+    assert any(livelock[0]) and not any(livelock[1])
+
+
 @pytest.mark.parametrize("name", ["shield:vector_field", "shield:khatib"])
 def test_same_seed_same_actions(name):
     def actions():
@@ -193,6 +210,7 @@ def test_same_seed_same_actions(name):
         (dict(stall=1.5), r"stall must lie in \[0, 1\]"),
         (dict(obstacle_margin=0.0), "obstacle_margin must be > 0"),
         (dict(gamma=0.0), "gamma must be > 0"),
+        (dict(settled=-0.01), "settled must be >= 0"),
     ],
 )
 def test_bad_gains_are_refused(kwargs, match):
