@@ -2,7 +2,8 @@
 
 Unicycle robots controlled through their front points (Hernandez-Martinez and
 Aranda-Bricaire, "Collision Avoidance in Formation Control using Discontinuous Vector
-Fields"), over one numpy core batched over many environments, with thin shells:
+Fields"), over one compiled (numba) core batched over many environments, with thin
+shells:
 
 * :func:`parallel_env` - PettingZoo ``ParallelEnv`` (agents ``robot_0 ... robot_{n-1}``);
 * :func:`env` - the PettingZoo AEC version;

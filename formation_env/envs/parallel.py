@@ -8,7 +8,7 @@
 | Agent count        | ``n`` (2 to any; 30 in ``crowd30``)                          |
 | Action shape       | ``(2,)``                                                     |
 | Action values      | ``Box(-1, 1, (2,), float32)``                                |
-| Observation shape  | ``(obs_dim,)`` with ``obs_dim = 7 n - 2`` (see ObsLayout)     |
+| Observation shape  | ``(obs_dim,)``: ``7 n - 2`` without obstacles (ObsLayout)    |
 | State shape        | ``(3 n,)`` poses (``(2 n,)`` for point robots)               |
 """
 

@@ -59,7 +59,7 @@ def torchrl_env(num_envs: int, device: str = "cpu", **kwargs: Any):
     Args:
         num_envs: batch size ``B``.
         device: torch device of the returned tensors. The physics always runs on
-            the CPU (the compiled numpy core): ``device="cuda"`` moves each step's
+            the CPU (the compiled numba core): ``device="cuda"`` moves each step's
             tensors to the GPU and back, it does not simulate there.
         **kwargs: environment keyword arguments, as :func:`formation_env.parallel_env`
             takes them (for example ``scenario="triangle"``).
