@@ -445,7 +445,9 @@ def task_serial(
             _task_env(b, start, actions, poses, rs, noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out)  # fmt: skip
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+# The prange kernels run without reference counting too (the same bits): with it, two
+# threads were slower than one serial thread at 8192 x 3 (zero actions: 0.67x -> 1.62x).
+@njit(cache=True, parallel=True, error_model="numpy", _nrt=False)
 def _task_prange(
     active, start, actions, poses, rs, noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out
 ):  # fmt: skip

@@ -108,7 +108,7 @@ def advance_serial(active, actions, poses, extra, rs, delay, noise, params):  # 
             advance_env(b, actions, poses, extra, rs, delay, noise, params)
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@njit(cache=True, parallel=True, error_model="numpy", _nrt=False)
 def advance_parallel(active, actions, poses, extra, rs, delay, noise, params):  # noqa: D103
     for b in prange(poses.shape[0]):
         if active[b]:
