@@ -99,7 +99,13 @@ def main(argv: list[str] | None = None) -> None:
     """``python benchmarks/results_tables.py FOLDER``: print the tables."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="a formation-bench results folder")
-    print(tables(parser.parse_args(argv).folder), end="")
+    folder = parser.parse_args(argv).folder
+    if not (folder / "summary.json").is_file():
+        parser.error(
+            f"{folder} has no summary.json: pass the --out folder of a finished "
+            f"formation-bench run (default bench-results)"
+        )
+    print(tables(folder), end="")
 
 
 if __name__ == "__main__":

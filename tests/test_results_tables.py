@@ -4,6 +4,8 @@ import importlib.util
 import json
 from pathlib import Path
 
+import pytest
+
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "results_tables.py"
 
 
@@ -41,3 +43,10 @@ def test_the_tables_read_every_figure_from_the_summary(tmp_path):
     assert "12.3, -" in text
     assert "| crowd10 | 100 / 50 / 25 | 100 / 50 / 25 |" in text
     assert "rliable" not in text  # no aggregate.md in this folder
+
+
+def test_a_folder_without_a_summary_is_refused_by_name(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        _module().main([str(tmp_path)])
+    assert exit_.value.code == 2
+    assert f"{tmp_path} has no summary.json" in capsys.readouterr().err
