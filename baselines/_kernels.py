@@ -16,6 +16,7 @@ Inputs are flattened to rows: ``fe (R, 2)``, ``rel`` and ``desired (R, m, 2)``,
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -221,14 +222,19 @@ def vector_field_velocity(
         degree_gain(params.k, neighbour_mask, True)  # refuses a missing mask
         m = arrays[1].shape[1]
         graph = _flat(np.asarray(neighbour_mask, np.float64), lead, (m,))
+    out = np.empty((arrays[0].shape[0], 2))
+    _vector_field(*arrays, graph, vector_field_gains(params, d), out)
+    return out.reshape(lead + (2,))
+
+
+def vector_field_gains(params: Any, d: float) -> tuple[float, ...]:
+    """``_vector_field``'s gains: k, eta, epsilon, mu, eps_n, d, eta_o, epsilon_o, margin."""
     margin = params.obstacle_margin or 0.5 * d
     gains = (
         params.k, params.eta, params.epsilon, params.mu, params.eps_n, d,
         params.eta_obstacle, params.epsilon_obstacle, margin,
     )  # fmt: skip
-    out = np.empty((arrays[0].shape[0], 2))
-    _vector_field(*arrays, graph, tuple(float(g) for g in gains), out)
-    return out.reshape(lead + (2,))
+    return tuple(float(g) for g in gains)
 
 
 def khatib_velocity(
@@ -251,11 +257,19 @@ def khatib_velocity(
         ``(..., 2)`` [m/s] the normalised front-point velocity.
     """
     lead, arrays = _rows(fe, rel, desired, obstacles, mask)
+    out = np.empty((arrays[0].shape[0], 2))
+    gains = khatib_gains(params, d, eta, eta_obstacle)
+    _khatib(*arrays, gains, VARIANTS[params.variant], out)
+    return out.reshape(lead + (2,))
+
+
+def khatib_gains(
+    params: Any, d: float, eta: float, eta_obstacle: float
+) -> tuple[float, ...]:
+    """``_khatib``'s gains: k, eta (physical), mu, eps_n, d, eta_o (physical), margin."""
     margin = params.obstacle_margin or 0.5 * d
     gains = (params.k, eta, params.mu, params.eps_n, d, eta_obstacle, margin)
-    out = np.empty((arrays[0].shape[0], 2))
-    _khatib(*arrays, tuple(float(g) for g in gains), VARIANTS[params.variant], out)
-    return out.reshape(lead + (2,))
+    return tuple(float(g) for g in gains)
 
 
 # ---------------------------------------------------------------- the CBF filter
@@ -437,17 +451,22 @@ def cbf_velocity(fe, rel, desired, params, d, obstacles=None, mask=None) -> NDAr
     """
     lead, arrays = _rows(fe, rel, desired, obstacles, mask)
     rows, total = arrays[0].shape[0], arrays[1].shape[1] + arrays[3].shape[1]
-    margin = params.obstacle_margin or 0.5 * d
-    gains = (params.k, params.gamma, params.mu, params.eps_n, d + params.margin, margin)
     out = np.empty((rows, 2))
     how = np.empty(rows, np.int64)
     a, b = np.empty((rows, total, 2)), np.empty((rows, total))
-    _cbf(*arrays, tuple(float(g) for g in gains), out, how, a, b)
+    _cbf(*arrays, cbf_gains(params, d), out, how, a, b)
     for r in np.flatnonzero(how == 3):
         u, _ = daqp_qp(out[r].copy(), a[r], b[r])
         speed = np.sqrt(u @ u)
         out[r] = u * min(1.0, params.mu / max(speed, 1e-300))
     return out.reshape(lead + (2,))
+
+
+def cbf_gains(params: Any, d: float) -> tuple[float, ...]:
+    """``_cbf``'s gains: k, gamma, mu, eps_n, safety radius ``d + margin``, obstacle margin."""
+    margin = params.obstacle_margin or 0.5 * d
+    gains = (params.k, params.gamma, params.mu, params.eps_n, d + params.margin, margin)
+    return tuple(float(g) for g in gains)
 
 
 @njit(cache=True, error_model="numpy")

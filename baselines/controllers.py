@@ -19,7 +19,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from baselines.cbf import CBFParams, cbf_control
-from baselines.khatib import KhatibParams, khatib_control, physical_eta
+from baselines.khatib import KhatibParams, khatib_control, physical_eta, physical_etas
 from baselines.vector_field import VectorFieldParams, vector_field_control
 from formation_env.kinematics import front_point_velocity_to_action
 from formation_env.policy import BatchController
@@ -159,6 +159,57 @@ class LawController(BatchController):
         to the last bit (the compiled kernels loop over robots; the numpy forms are
         elementwise over the batch), whatever the batch around it.
         """
+
+    def compiled_loop(self, env: Any) -> tuple[Any, tuple] | None:
+        """``(loop, law)`` that runs this law and ``env`` in compiled code, or ``None``.
+
+        :mod:`formation_env.fused`'s contract (``formation_env.rollout`` uses it):
+        the loop's actions are :meth:`act_batch`'s, bit for bit. ``None`` for a
+        subclass that changes how the law is evaluated, or observations of another
+        shape. As :meth:`act_batch`, the law reads this controller's task (its ``d``,
+        its action scaling) and the env's observations.
+        """
+        kind = self._loop_kind()
+        task = getattr(env, "task", None)
+        if kind is None or task is None:
+            return None
+        if (task.n_agents, task.obs_dim) != (self.n_agents, self.obs_dim):
+            return None  # act_batch refuses these observations
+        from baselines._loops import law_loop
+
+        return law_loop, self._law_tuple(kind)
+
+    def _loop_kind(self) -> int | None:
+        """The :mod:`baselines._loops` law of this class, if its methods are its own."""
+        from baselines import _loops
+
+        kinds = {
+            VectorFieldController: _loops.VECTOR_FIELD,
+            KhatibController: _loops.KHATIB,
+            CBFController: _loops.CBF,
+        }
+        for cls, kind in kinds.items():
+            if isinstance(self, cls):
+                own = all(
+                    getattr(type(self), name) is getattr(cls, name)
+                    for name in ("act_batch", "front_point_velocity", "velocity", "field")
+                )
+                return kind if own else None
+        return None
+
+    def _law_tuple(self, kind: int) -> tuple:
+        from baselines import _kernels, _loops
+
+        p, d = self.law_params, self.d
+        if kind == _loops.VECTOR_FIELD:
+            return _loops.law_tuple(
+                kind, self.task, vector_field=_kernels.vector_field_gains(p, d),
+                degree_normalised=p.degree_normalised,
+            )  # fmt: skip
+        if kind == _loops.KHATIB:
+            gains = _kernels.khatib_gains(p, d, *physical_etas(p, d))
+            return _loops.law_tuple(kind, self.task, khatib=gains, variant=p.variant)
+        return _loops.law_tuple(kind, self.task, cbf=_kernels.cbf_gains(p, d))
 
     def act_batch(self, observations: np.ndarray) -> np.ndarray:
         """Actions ``(B, n, 2)`` float32 for observations ``(B, n, obs_dim)``."""

@@ -57,6 +57,7 @@ __all__ = [
     "khatib_obstacle_repulsion",
     "khatib_repulsion",
     "physical_eta",
+    "physical_etas",
 ]
 
 REFERENCE_D = 3.0 * math.sqrt(2.0)
@@ -230,6 +231,16 @@ def khatib_field(
     return f
 
 
+def physical_etas(params: KhatibParams, d: float) -> tuple[float, float]:
+    """The physical gains of eq. (6): for robots (radius ``d``) and for discs.
+
+    The discs' gain is ``params.eta_obstacle`` at the obstacle margin
+    (``params.obstacle_margin``, default ``d / 2``).
+    """
+    margin = params.obstacle_margin or 0.5 * d
+    return physical_eta(params, d), physical_eta(params, margin, params.eta_obstacle)
+
+
 def khatib_control(
     formation_error: ArrayLike,
     relative_positions: ArrayLike,
@@ -263,12 +274,9 @@ def khatib_control(
     if not reference:
         from baselines._kernels import khatib_velocity
 
-        margin = params.obstacle_margin or 0.5 * d
         return khatib_velocity(
             formation_error, relative_positions, desired_relative_positions,
-            params, d, physical_eta(params, d),
-            physical_eta(params, margin, params.eta_obstacle),
-            obstacles, obstacle_mask,
+            params, d, *physical_etas(params, d), obstacles, obstacle_mask,
         )  # fmt: skip
     f = khatib_field(
         formation_error,

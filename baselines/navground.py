@@ -284,8 +284,7 @@ class NavgroundController(BatchController):
         return (rel - self._last_rel) / self.task.dt + self._last_u[..., None, :]
 
     def act_batch(self, observations: np.ndarray) -> np.ndarray:
-        """Actions ``(B, n, 2)`` float32 in ``[-1, 1]`` for observations ``(B, n,
-        obs_dim)``."""
+        """Actions ``(B, n, 2)`` float32 in ``[-1, 1]`` for ``(B, n, obs_dim)`` observations."""
         obs = np.asarray(observations)
         n, dim = self.task.n_agents, self.task.obs_dim
         if obs.ndim != 3 or obs.shape[1:] != (n, dim):
@@ -392,7 +391,7 @@ def _build(name: str, env_or_task: Any, overrides: dict[str, Any]) -> NavgroundC
 
 
 def orca(env_or_task: Any, **params: Any) -> NavgroundController:
-    """navground's ORCA (optimal reciprocal collision avoidance) per robot.
+    """Navground's ORCA (optimal reciprocal collision avoidance) per robot.
 
     Args:
         env_or_task: env or ``TaskInfo``.
@@ -407,7 +406,7 @@ def orca(env_or_task: Any, **params: Any) -> NavgroundController:
 
 
 def hrvo(env_or_task: Any, **params: Any) -> NavgroundController:
-    """navground's HRVO (hybrid reciprocal velocity obstacles) per robot.
+    """Navground's HRVO (hybrid reciprocal velocity obstacles) per robot.
 
     Args:
         env_or_task: env or ``TaskInfo``.
@@ -421,7 +420,7 @@ def hrvo(env_or_task: Any, **params: Any) -> NavgroundController:
 
 
 def social_force(env_or_task: Any, **params: Any) -> NavgroundController:
-    """navground's social force model (Helbing and Molnar) per robot.
+    """Navground's social force model (Helbing and Molnar) per robot.
 
     Args:
         env_or_task: env or ``TaskInfo``.

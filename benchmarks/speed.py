@@ -94,6 +94,7 @@ from speed_peers import (  # noqa: E402,F401
     navground_world,
 )
 from speed_probes import (  # noqa: E402,F401
+    bench_rate,
     section_compile,
     section_controllers,
     section_train,
@@ -284,54 +285,29 @@ def section_threads(
 
 
 # ------------------------------------------------------------- (d) benchmark loop
-class _TimedController:
-    """A controller wrapper that adds up the time spent in ``act_batch``."""
-
-    def __init__(self, controller: Any) -> None:
-        self.controller = controller
-        self.seconds = 0.0
-
-    def reset(self, seed: int | None = None) -> None:
-        if hasattr(self.controller, "reset"):
-            self.controller.reset(seed=seed)
-
-    def act_batch(self, obs: np.ndarray) -> np.ndarray:
-        start = time.perf_counter()
-        actions = self.controller.act_batch(obs)
-        self.seconds += time.perf_counter() - start
-        return actions
-
-
 def _loop_stepper(
     scenario: str, batch: int, work: int, split: dict[str, float]
 ) -> StepFn:
     """One rollout of ``vector_field`` per call, capped at about ``work`` agent-steps.
 
-    ``split`` accumulates the wall time of the rollouts (``total``) and of the
-    controller's calls (``controller``).
+    The rollout is the one users get: the law and the env in one compiled loop
+    (:mod:`formation_env.fused`), so the controller's share of the time is not
+    separable; ``split`` accumulates the rollouts' wall time (``total``).
     """
     from baselines.presets import vector_field
     from formation_env.rollout import rollout
 
     env = formation_env.vector_env(batch, autoreset=False, scenario=scenario)
-    timed = _TimedController(vector_field(env))
+    controller = vector_field(env)
     n = env.n_agents
     max_steps = int(np.clip(work // (batch * n), 20, env.task.max_cycles))
 
     def step(k: int) -> int:
-        live = [0, 0]  # sum over the calls of the live envs, the last call's count
-
-        def count(e: Any) -> None:
-            live[1] = int(np.count_nonzero(~e.done))
-            live[0] += live[1]
-
-        before = timed.seconds
         start = time.perf_counter()
-        rollout(timed, env, SEED + k * batch, on_step=count, max_steps=max_steps)
+        episodes = rollout(controller, env, SEED + k * batch, max_steps=max_steps)
         split["total"] += time.perf_counter() - start
-        split["controller"] += timed.seconds - before
-        # A step advances the envs live before it: every count but the last.
-        return (live[0] - live[1]) * n
+        # A finished episode ran its length, a stopped one every step.
+        return n * sum(int(e.metrics.get("length", max_steps)) for e in episodes)
 
     return step
 
@@ -369,7 +345,11 @@ def section_loop(
         if navground:
             sides["navground"] = _navground_stepper(n, 0.0)
             sides["navground_10hz"] = _navground_stepper(n, 0.1)
-        best = _interleave(sides, rounds, seconds, min_steps=1)
+        best, bench = dict.fromkeys(sides, 0.0), 0.0
+        for _ in range(rounds):  # the benchmark run between the rounds of the others
+            for name, rate in _interleave(sides, 1, seconds, min_steps=1).items():
+                best[name] = max(best[name], rate)
+            bench = max(bench, bench_rate(scenario) or 0.0)
         by_batch = {b: best[f"B={b}"] for b in batches}
         top = max(by_batch, key=by_batch.get)
         rows.append(
@@ -377,12 +357,10 @@ def section_loop(
                 "scenario": scenario,
                 "n_agents": n,
                 "by_batch": by_batch,
-                "controller_share": {
-                    b: s["controller"] / s["total"] if s["total"] else None
-                    for b, s in splits.items()
-                },
+                "controller_share": dict.fromkeys(batches),
                 "best_batch": top,
                 "loop": by_batch[top],
+                "bench": bench or None,
                 "navground": best.get("navground"),
                 "navground_10hz": best.get("navground_10hz"),
             }

@@ -35,6 +35,7 @@ TARGETS = {
     "vector": {(1024, 10): 5.0, (8192, 10): 5.0, (8192, 3): 5.0},
     "threads": 1.7,
     "loop": 1.0,
+    "bench": 2.0,
     "controllers": 5.0,
 }
 """The speed targets of the core rewrite (ratios); reported, never asserted."""

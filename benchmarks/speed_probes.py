@@ -216,3 +216,34 @@ def section_controllers(
         "scenario": scenario, "num_envs": batch, "rounds": rounds, "steps": steps,
         "busy": busy, "busy_pid": hog.pid if hog else None, "rows": rows,
     }  # fmt: skip
+
+
+# ------------------------------------------------ (d) the benchmark as users run it
+BENCH_EPISODES = 32
+"""Episodes of the ``formation-bench`` run that section (d) times."""
+
+
+def bench_rate(scenario: str, episodes: int = BENCH_EPISODES) -> float | None:
+    """``vector_field``'s agent-steps/s in ``formation-bench``, as a user reads it.
+
+    Runs ``formation-bench --controllers vector_field --scenarios SCENARIO
+    --episodes 32 --workers 1 --no-plots`` (the benchmark's own code, in-process
+    API) into a temporary folder and returns ``steps_per_s x N`` of its
+    ``summary.json`` (the row's environment steps over its stepping time).
+    """
+    from formation_env.bench import BenchConfig, ControllerSpec, run_benchmark
+
+    config = BenchConfig(
+        controllers=(ControllerSpec("vector_field", "vector_field"),),
+        scenarios=(scenario,),
+        episodes=episodes,
+    )
+    with tempfile.TemporaryDirectory() as folder:
+        result = run_benchmark(
+            config, Path(folder) / "bench", workers=1, plots=False, progress=False
+        )
+        summary = json.loads((Path(folder) / "bench" / "summary.json").read_text())
+    del result
+    row = summary["rows"][0]
+    rate = row.get("steps_per_s")
+    return rate * row["n_agents"] if rate else None

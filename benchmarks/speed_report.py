@@ -200,35 +200,39 @@ def _md_loop(rows: list[dict[str, Any]]) -> list[str]:
     out = [
         "",
         "(d) The benchmark loop (`vector_field` + env through `rollout`, one "
-        "process) vs navground `world.run` (2WDiff agents, ORCA), agent-steps/s:",
+        "process) and `formation-bench` itself (`--controllers vector_field "
+        "--episodes 32 --workers 1`: `steps_per_s x N` of its `summary.json`) vs "
+        "navground `world.run` (2WDiff agents, ORCA), agent-steps/s:",
         "",
-        "| scenario | N | loop (best B) | navground, ORCA every step | ratio | "
-        "target | navground, ORCA at 10 Hz | ratio |",
-        "|:---|---:|---:|---:|---:|:---|---:|---:|",
+        "| scenario | N | loop (best B) | formation-bench | navground, ORCA every "
+        "step | loop ratio | bench ratio | target | navground, ORCA at 10 Hz | "
+        "bench ratio |",
+        "|:---|---:|---:|---:|---:|---:|---:|:---|---:|---:|",
     ]
+    def verdict(a: float | None, b: float | None) -> str:
+        return _verdict(a, b, TARGETS["bench"])  # the target: N = 3 and 10
+
     for r in rows:
-        ours, peer, slow = r["loop"], r["navground"], r["navground_10hz"]
+        ours, bench = r["loop"], r.get("bench")
+        peer, slow = r["navground"], r["navground_10hz"]
         out.append(
             f"| {r['scenario']} | {r['n_agents']} | {_fmt(ours)} (B = "
-            f"{r['best_batch']}) | {_fmt(peer)} | {_ratio(ours, peer)} | "
-            f"{_verdict(ours, peer, TARGETS['loop'])} | {_fmt(slow)} | "
-            f"{_ratio(ours, slow)} |"
+            f"{r['best_batch']}) | {_fmt(bench)} | {_fmt(peer)} | "
+            f"{_ratio(ours, peer)} | {_ratio(bench, peer)} | "
+            f"{verdict(bench, peer) if r['n_agents'] in (3, 10) else ''} | "
+            f"{_fmt(slow)} | "
+            f"{_ratio(bench, slow)} |"
         )
     batches = list(rows[0]["by_batch"])
     out += [
         "",
-        "The loop by batch size B (episodes stepped together), agent-steps/s, and "
-        "the controller's share of the loop's time:",
+        "The loop by batch size B (episodes stepped together), agent-steps/s:",
         "",
         "| scenario | " + " | ".join(f"B = {b}" for b in batches) + " |",
         "|:---|" + "---:|" * len(batches),
     ]
     for r in rows:
-        cells = []
-        for b in batches:
-            share = r["controller_share"][b]
-            part = f" ({share:.0%})" if share is not None else ""
-            cells.append(f"{_fmt(r['by_batch'][b])}{part}")
+        cells = [_fmt(r["by_batch"][b]) for b in batches]
         out.append(f"| {r['scenario']} | " + " | ".join(cells) + " |")
     return out
 

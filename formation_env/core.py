@@ -50,6 +50,7 @@ from formation_env.dynamics import get_dynamics
 from formation_env.dynamics._common import R_ALPHA, R_APPLIED, R_COS, R_SIZE, R_U
 from formation_env.dynamics.base import is_builtin
 from formation_env.episode import EpisodeStats
+from formation_env.fused import CompiledStepsMixin
 from formation_env.hooks import StepView, overrides, task_hooks
 from formation_env.metrics import SUCCESS_TOLERANCE, VIOLATION_RATIO, user_metrics
 from formation_env.schema import AGENT_INFO_KEYS, STEP_INFO_KEYS
@@ -72,7 +73,7 @@ _PARALLEL_LOCK = threading.Lock()
 """Held while a ``prange`` kernel runs: another Python thread runs the serial one."""
 
 
-class FormationCore(ResetMixin, GuardMixin, ResultsMixin):
+class FormationCore(ResetMixin, GuardMixin, ResultsMixin, CompiledStepsMixin):
     """``num_envs`` formation-control tasks stepped together by compiled kernels.
 
     Args:

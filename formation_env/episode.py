@@ -13,7 +13,6 @@ import numpy as np
 
 import formation_env.kernel as kernel
 from formation_env.dynamics._common import R_UNSAFE
-from formation_env.schema import ABSENT_CORE, EPISODE_FIELDS
 from formation_env.metrics import (
     LIVELOCK_ERROR,
     LIVELOCK_SPEED,
@@ -22,6 +21,7 @@ from formation_env.metrics import (
     TRAPPED_SPEED,
     episode_metrics,
 )
+from formation_env.schema import ABSENT_CORE, EPISODE_FIELDS
 
 if TYPE_CHECKING:  # pragma: no cover
     from formation_env.core import FormationCore

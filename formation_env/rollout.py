@@ -104,6 +104,13 @@ class _Trace:
             for key, value in row.items():
                 store.setdefault(key, []).append(value)
 
+    def horizon(self, env: Any) -> int:
+        """Steps until a running traced environment is due a sample (large if none)."""
+        due = [
+            self.stride - int(env.t[b]) % self.stride for b in self.envs if not env.done[b]
+        ]
+        return min(due, default=_NO_LIMIT)
+
     def arrays(self, b: int) -> dict[str, np.ndarray] | None:
         if b not in self.samples:
             return None
@@ -199,6 +206,50 @@ def _step(
     # shares of a batch add up to its stepping time.
     wall[active] += (time.perf_counter() - start) / np.count_nonzero(active)
     return obs, infos
+
+
+_NO_LIMIT = 1 << 30
+"""Steps of one compiled call when nothing else bounds it (episodes end first)."""
+
+
+def _compiled(controller: Any, env: Any) -> tuple[Any, tuple] | None:
+    """``(loop, law)`` when the controller and ``env`` offer the fused path, else ``None``.
+
+    A controller offers it with ``compiled_loop(env)`` (the analytic laws of
+    ``baselines``), the env with ``compiled_step`` (:mod:`formation_env.fused`).
+    """
+    offer = getattr(controller, "compiled_loop", None)
+    if offer is None or not hasattr(env, "compiled_step"):
+        return None
+    if env.compiled_reason() is not None:
+        return None
+    return offer(env)
+
+
+def _advance(
+    env: Any,
+    act: Callable[[np.ndarray], np.ndarray],
+    fused: tuple[Any, tuple] | None,
+    obs: np.ndarray,
+    wall: np.ndarray,
+    limit: int,
+) -> tuple[np.ndarray, dict, int]:
+    """One step, or with ``fused`` up to ``limit`` steps in one compiled call.
+
+    Returns the last step's observations and infos and the steps taken. The fused
+    call stops at the first step that ends an episode, so the episodes and their
+    time shares are those of single steps; a step the law hands back
+    (``formation_env.fused.LAW_FALLBACK``) is taken by :func:`_step`.
+    """
+    if fused is not None:
+        active = ~env.done
+        start = time.perf_counter()
+        steps, out = env.compiled_step(*fused, limit)
+        if out is not None:
+            wall[active] += (time.perf_counter() - start) / np.count_nonzero(active)
+            return out[0], out[4], steps
+    obs, infos = _step(env, act, obs, wall)
+    return obs, infos, 1
 
 
 def refills(controller: Any) -> bool:
@@ -329,8 +380,9 @@ def rollout_seeds(
     obs, infos = env.reset(seed=seeds[:B])
     tracer.sample(env, infos, None)
     wall = np.zeros(B)
+    fused = _compiled(controller, env)
     while not env.done.all():
-        obs, infos = _step(env, act, obs, wall)
+        obs, infos, _ = _advance(env, act, fused, obs, wall, tracer.horizon(env))
         finished = infos.get("_formation_episode")
         tracer.sample(env, infos, finished)
         if finished is None:
@@ -402,9 +454,14 @@ def rollout(
         on_step(env)
     wall = np.zeros(B)
     steps = 0
+    # Frames for videos need every step in Python.
+    fused = _compiled(controller, env) if on_step is None else None
     while not env.done.all() and (max_steps is None or steps < max_steps):
-        obs, infos = _step(env, act, obs, wall)
-        steps += 1
+        limit = tracer.horizon(env)
+        if max_steps is not None:
+            limit = min(limit, max_steps - steps)
+        obs, infos, taken = _advance(env, act, fused, obs, wall, limit)
+        steps += taken
         finished = infos.get("_formation_episode")
         tracer.sample(env, infos, finished)
         if on_step is not None:

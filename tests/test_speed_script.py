@@ -91,7 +91,7 @@ def test_loop_section(speed):
     row = rows[0]
     assert row["n_agents"] == 3 and row["best_batch"] == 2
     assert _positive(row["loop"])
-    assert 0.0 < row["controller_share"][2] < 1.0
+    assert _positive(row["bench"])  # formation-bench's own figure
     assert _positive(row["navground"]) if navground else row["navground"] is None
 
 

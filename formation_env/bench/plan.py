@@ -260,8 +260,10 @@ def _chunk(
 
 
 def _span(config: BenchConfig, row: Row) -> int:
-    """Episodes per chunk: a fixed group, or for a refilled row at least one batch
-    (its slots start the chunk's next episodes as they finish)."""
+    """Episodes per chunk: a fixed group, or for a refilled row at least one batch.
+
+    A refilled row's slots start the chunk's next episodes as they finish.
+    """
     if row.batch is None:
         return config.batch_size
     return max(config.batch_size, row.batch)

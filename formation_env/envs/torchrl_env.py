@@ -27,9 +27,9 @@ import numpy as np
 
 from formation_env.actions import N_DISCRETE
 from formation_env.autoreset import AutoresetMode
-from formation_env.schema import AGENT_INFO_KEYS, STEP_INFO_KEYS
 from formation_env.envs.infos import batched_episode, episode_info_keys
 from formation_env.envs.vector import FormationVectorEnv
+from formation_env.schema import AGENT_INFO_KEYS, STEP_INFO_KEYS
 
 __all__ = ["torchrl_env"]
 
