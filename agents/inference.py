@@ -82,8 +82,33 @@ _BLAS_ONE_THREAD = 65536 * 4
 """``m * n * k`` up to which OpenBLAS's sgemm stays on the calling thread
 (``SMP_THRESHOLD_MIN * GEMM_MULTITHREAD_THRESHOLD``). Its worker threads wait by
 spinning: beside any other busy process, one threaded (2880, 64) x (64, 64) product
-took 30 ms here against 1.7 ms on one thread, so the products go in row blocks that
-stay below the threshold."""
+took 30 ms here against 1.7 ms on one thread. Without threadpoolctl the products go
+in row blocks that stay below the threshold; with it (:func:`_one_blas_thread`) they
+run whole on one thread, which is faster: that product took 0.31 ms whole against
+0.46 ms in blocks of 64 rows (one thread, idle machine)."""
+
+
+_BLAS_LIMIT: list[Any] = []
+"""``[limiter or None]``: threadpoolctl's limiter of numpy's BLAS, found once."""
+
+
+def _one_blas_thread() -> Any:
+    """A context in which numpy's BLAS runs on the calling thread, or ``None``.
+
+    threadpoolctl's ``limit`` sets OpenBLAS's thread count for the block and puts
+    the user's back after it (about 17 us a call); ``None`` without threadpoolctl or
+    without a BLAS that it can set.
+    """
+    if not _BLAS_LIMIT:
+        try:
+            from threadpoolctl import ThreadpoolController
+
+            blas = ThreadpoolController().select(user_api="blas")
+            _BLAS_LIMIT.append(blas if blas.lib_controllers else None)
+        except ImportError:
+            _BLAS_LIMIT.append(None)
+    blas = _BLAS_LIMIT[0]
+    return None if blas is None else blas.limit(limits=1)
 
 
 @njit(cache=True, error_model="numpy")
@@ -97,15 +122,21 @@ def _bias_act(y, bias, tanh):  # pragma: no cover - compiled
 
 
 def _dense(
-    x: np.ndarray, weight_t: np.ndarray, bias: np.ndarray | None, tanh: bool
+    x: np.ndarray,
+    weight_t: np.ndarray,
+    bias: np.ndarray | None,
+    tanh: bool,
+    whole: bool = False,
 ) -> np.ndarray:
-    """``act(x @ weight_t + bias)`` float32, the product in single-thread blocks.
+    """``act(x @ weight_t + bias)`` float32, the product on one thread.
 
     ``bias=None`` gives the bare product (the caller fuses bias and activation).
+    ``whole``: numpy's BLAS is held to one thread (:func:`_one_blas_thread`), so the
+    product runs in one call; else in blocks below OpenBLAS's threading threshold.
     """
     inputs, width = weight_t.shape
     y = np.empty((len(x), width), dtype=_F)
-    block = max(1, _BLAS_ONE_THREAD // (inputs * width))
+    block = len(x) if whole else max(1, _BLAS_ONE_THREAD // (inputs * width))
     for start in range(0, len(x), block):
         np.matmul(x[start : start + block], weight_t, out=y[start : start + block])
     if bias is not None:
@@ -273,11 +304,14 @@ class CompiledPolicy:
         """The extractor's output ``(rows, features_dim)`` float32."""
         return self._features(obs)[0]
 
-    def _features(self, obs: np.ndarray) -> tuple[np.ndarray, int]:
-        """The features and how many leading columns may be nonzero (the rest are 0)."""
+    def _features(self, obs: np.ndarray, whole: bool = False) -> tuple[np.ndarray, int]:
+        """The features and how many leading columns may be nonzero (the rest are 0).
+
+        ``whole``: the products may run in one call (:func:`_dense`).
+        """
         obs = np.ascontiguousarray(obs, dtype=_F)
         if self.kind == "neighbour_set":
-            return self._set_features(obs)
+            return self._set_features(obs, whole)
         out = self._formation_features(obs)
         return out, out.shape[1]
 
@@ -316,7 +350,7 @@ class CompiledPolicy:
         parts = [centre, radius, edge, np.maximum(_F(1.5) - edge, _F(0.0)), mask]
         return np.concatenate(parts, axis=-1, dtype=_F)
 
-    def _set_features(self, obs: np.ndarray) -> tuple[np.ndarray, int]:
+    def _set_features(self, obs: np.ndarray, whole: bool) -> tuple[np.ndarray, int]:
         """As :class:`agents.features.NeighbourSetFeatures`, pooling compiled.
 
         Returns the features and the leading columns that may be nonzero: without
@@ -328,7 +362,7 @@ class CompiledPolicy:
         out[:, 2:4] = error
         out[:, 4:6] = fine
         column = 6
-        self._branch(self._neighbour_slots(obs, d), self._phi, out, column)
+        self._branch(self._neighbour_slots(obs, d), self._phi, out, column, whole)
         column += 2 * self._width
         if self._extra:
             out[:, column : column + self._extra] = obs[:, self._obs_size :]
@@ -336,14 +370,16 @@ class CompiledPolicy:
         if self._obstacles:
             if self._field(obs, "obstacle_mask").any():
                 discs = self._obstacle_slots(obs, d)
-                self._branch(discs, self._phi_obstacles, out, column)
+                self._branch(discs, self._phi_obstacles, out, column, whole)
             else:  # padding only: both poolings are zero (agents.features._pool)
                 out[:, column:] = 0.0
                 return out, column
         return out, out.shape[1]
 
     @staticmethod
-    def _branch(slots: np.ndarray, layers: list, out: np.ndarray, column: int) -> None:
+    def _branch(
+        slots: np.ndarray, layers: list, out: np.ndarray, column: int, whole: bool
+    ) -> None:
         """One DeepSets branch: ``phi`` on the valid slots, pooled into ``out``.
 
         Padding slots count for nothing in either pooling (their features are
@@ -358,29 +394,36 @@ class CompiledPolicy:
         if valid.all():
             h = flat
             for weight_t, bias in first:
-                h = _dense(h, weight_t, bias, True)
-            y = _dense(h, last_t, None, False)
+                h = _dense(h, weight_t, bias, True, whole)
+            y = _dense(h, last_t, None, False, whole)
         else:
             y = np.zeros((rows * k, width), dtype=_F)
             chosen = np.flatnonzero(valid)
             if chosen.size:
                 part = flat[chosen]
                 for weight_t, bias in first:
-                    part = _dense(part, weight_t, bias, True)
-                y[chosen] = _dense(part, last_t, None, False)
+                    part = _dense(part, weight_t, bias, True, whole)
+                y[chosen] = _dense(part, last_t, None, False, whole)
         # The last layer's tanh and the pooling in one pass (_tanh_pool).
         _tanh_pool(y.reshape(rows, k, width), last_bias, slots[..., -1], out, column)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Policy inputs ``(rows, dim)`` -> deterministic actions ``(rows, 2)`` float32."""
-        x, used = self._features(obs)
+        scope = _one_blas_thread()
+        if scope is None:
+            return self._forward(obs, False)
+        with scope:
+            return self._forward(obs, True)
+
+    def _forward(self, obs: np.ndarray, whole: bool) -> np.ndarray:
+        x, used = self._features(obs, whole)
         layers = [*self._hidden, self._head]
         for i, (weight_t, bias) in enumerate(layers):
             if i == 0 and used < x.shape[1]:
                 # Columns that are all zero add nothing: the first product skips them
                 # (a task without obstacles: a third of the general model's inputs).
                 x, weight_t = x[:, :used], self._leading_rows(used)
-            x = _dense(x, weight_t, bias, i < len(self._hidden))
+            x = _dense(x, weight_t, bias, i < len(self._hidden), whole)
         return x
 
     def _leading_rows(self, used: int) -> np.ndarray:
