@@ -276,6 +276,7 @@ def section_threads(
                 "num_envs": batch,
                 "threads": threads,
                 **{k: v * batch * n for k, v in best.items()},
+                "wake": speed_profile.wake_cost(batch, n, threads),
             }
         )
         del sides

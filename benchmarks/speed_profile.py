@@ -36,7 +36,7 @@ import numpy as np
 
 import formation_env
 
-__all__ = ["PARTS", "classify", "step_breakdown"]
+__all__ = ["PARTS", "classify", "step_breakdown", "wake_cost"]
 
 PARTS = ("dynamics", "finite", "task", "infos", "python")
 """The categories of :func:`step_breakdown`, in table order."""
@@ -144,6 +144,58 @@ def step_breakdown(
     share = spent["infos"] / interpreted if interpreted > 0 else 0.0
     out["infos"], out["python"] = rest * share, rest * (1.0 - share)
     return {"step_us": step_us, **out}
+
+
+def _busy(seconds: float) -> None:
+    """Keep the calling thread busy in Python for ``seconds`` (a step's own Python)."""
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        pass
+
+
+def wake_cost(
+    batch: int, n: int, threads: int = 2, gaps_ms: tuple = (0.0, 0.5, 1.0, 3.0)
+) -> dict[str, Any]:
+    """The task kernel's time with ``threads`` threads after a gap of Python [ms].
+
+    A step runs about a millisecond of Python between its ``prange`` launches. numba's
+    ``workqueue`` pool sleeps on a condition variable between launches; where waking
+    it is slow (a virtual machine's idle vCPU), the gap shows as a slower kernel.
+    Each figure is the median of 40 calls, each after ``gap`` of busy Python.
+
+    Returns:
+        ``serial_ms`` (one thread, no gap) and ``parallel_ms`` (``{gap: ms}``).
+    """
+    import numba
+
+    from formation_env import kernel
+
+    env = formation_env.vector_env(batch, n_agents=n, num_threads=threads)
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1.0, 1.0, (batch, n, 2))
+    active = ~env.done
+    args = (
+        active, False, actions, env.poses, env._rs, env._no_noise, env._geom,
+        env._obstacles, env._task_params, env._template, env.t, env._acc, env._ring,
+        env._obs, env._rewards, env._env_out, env._agent_out,
+    )  # fmt: skip
+
+    def median(run: Any, gap: float) -> float:
+        times = []
+        for _ in range(40):
+            _busy(gap)
+            start = time.perf_counter()
+            run(*args)
+            times.append(time.perf_counter() - start)
+        return float(np.median(times)) * 1e3
+
+    kernel.task_serial(*args)
+    serial = median(kernel.task_serial, 0.0)
+    numba.set_num_threads(threads)
+    kernel._task_prange(*args)
+    parallel = {g: median(kernel._task_prange, g / 1e3) for g in gaps_ms}
+    return {"num_envs": batch, "n_agents": n, "threads": threads,
+            "serial_ms": serial, "parallel_ms": parallel}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> None:

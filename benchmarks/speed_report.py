@@ -191,6 +191,23 @@ def _md_threads(rows: list[dict[str, Any]]) -> list[str]:
             f"| {r['n_agents']} | {r['num_envs']} | {_fmt(one)} | {_fmt(many)} | "
             f"{_ratio(many, one)} | {_verdict(many, one, TARGETS['threads'])} |"
         )
+    wakes = [r["wake"] for r in rows if r.get("wake")]
+    if wakes:
+        gaps = list(wakes[0]["parallel_ms"])
+        out += [
+            "",
+            f"The task kernel alone, ms (median of 40 calls): one thread, and {k} "
+            f"threads after a gap of busy Python, as a step leaves between its "
+            f"`prange` launches (`speed_profile.wake_cost`):",
+            "",
+            "| N | B | 1 thread | " + " | ".join(f"{k} threads, gap {g:g} ms" for g in gaps) + " |",
+            "|---:|---:|---:|" + "---:|" * len(gaps),
+        ]
+        for w in wakes:
+            cells = " | ".join(f"{w['parallel_ms'][g]:.2f}" for g in gaps)
+            out.append(
+                f"| {w['n_agents']} | {w['num_envs']} | {w['serial_ms']:.2f} | {cells} |"
+            )
     return out
 
 

@@ -193,6 +193,7 @@ class FormationCore(ResetMixin, GuardMixin, ResultsMixin, CompiledStepsMixin):
         self._window = max(1, int(math.ceil(0.1 * self.max_cycles)))
         self._no_noise = np.zeros((0, 0, 0))
         self._no_actions = np.zeros((self.num_envs, n, 2))
+        self._action_buffer = np.zeros((self.num_envs, n, 2))
         self._select_kernels()
 
     def _allocate(self) -> None:
@@ -291,10 +292,30 @@ class FormationCore(ResetMixin, GuardMixin, ResultsMixin, CompiledStepsMixin):
         """
         if not self.task.continuous_actions:
             return to_continuous(actions, self.num_envs, self.n_agents)
+        if self._convert_in_place(actions):
+            # float32 actions (Gymnasium's Box, every controller here) into one float64
+            # buffer: a fresh array per step cost two-thread cores up to 1.3 ms a
+            # step at 8192 x 3 (its first touch inside the prange kernels).
+            np.copyto(self._action_buffer, actions)
+            actions = self._action_buffer
         arr = check_actions(actions, self.num_envs, self.n_agents)
         if not arr.flags.c_contiguous:
             arr = np.ascontiguousarray(arr)
         return arr
+
+    def _convert_in_place(self, actions: Any) -> bool:
+        """Whether ``actions`` may be converted into the reused float64 buffer.
+
+        Only float32 arrays of the batch's shape, and only where no user code sees
+        the actions of a step (hooks and metrics could keep them).
+        """
+        return (
+            type(actions) is np.ndarray
+            and actions.dtype == np.float32
+            and actions.shape == self._action_buffer.shape
+            and not self._guarded
+            and not any(self._hook_wants)
+        )
 
     def step(
         self, actions: Any

@@ -167,3 +167,25 @@ def test_threads_over_environments_give_the_same_bits(kwargs):
 
     for a, b in zip(rollout(1), rollout(2), strict=True):
         assert np.array_equal(a, b)
+
+
+def test_float32_actions_step_as_their_float64_values_and_stay_untouched():
+    """float32 actions go through one reused buffer: same bits, caller's array kept."""
+    envs = [formation_env.vector_env(3, n_agents=4) for _ in range(2)]
+    for env in envs:
+        env.reset(seed=5)
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        actions = rng.uniform(-1.2, 1.2, (3, 4, 2)).astype(np.float32)
+        kept = actions.copy()
+        a = envs[0].step(actions)
+        b = envs[1].step(actions.astype(np.float64))
+        assert np.array_equal(actions, kept)
+        for x, y in zip(a[:4], b[:4], strict=True):
+            assert np.array_equal(x, y)
+    bad = np.zeros((3, 4, 2), np.float32)
+    bad[2, 1, 0] = np.nan
+    before = envs[0].poses.copy()
+    with pytest.raises(ValueError, match="robot_1 \\(environment 2\\)"):
+        envs[0].step(bad)
+    assert np.array_equal(before, envs[0].poses)
