@@ -70,6 +70,7 @@ def train(cfg: TrainConfig) -> RunResult:
 
     torch.set_num_threads(cfg.torch_threads)
     task = scenario_task(cfg.scenario_names[0])
+    _check_obstacles(cfg)
     env, base = training_env(cfg)
     cfg = _round_budget(cfg, env.num_envs)
     run_dir = cfg.run_dir
@@ -102,6 +103,24 @@ def train(cfg: TrainConfig) -> RunResult:
     meta = _finish(cfg, task, state, boundary, learn_time)
     env.close()
     return RunResult(run_dir / "model.zip", meta, model)
+
+
+def _check_obstacles(cfg: TrainConfig) -> None:
+    """Refuse a full-observation policy on a scenario whose robots observe discs.
+
+    Its extractor reads the robots' fields only (:class:`agents.features.FormationFeatures`),
+    so the obstacles would be invisible to it; the k-nearest one reads them.
+    """
+    if cfg.k_neighbours is not None:
+        return
+    for name in cfg.scenario_names:
+        if "obstacles" in scenario_task(name).layout.slices:
+            raise ValueError(
+                f"scenario {name!r} has obstacles, which a full-observation policy "
+                f"does not read; train a k-nearest one that sees them: --k-neighbours "
+                f"K --obstacle-slots 4 (K <= the other robots; the general model uses "
+                f"--k-neighbours 6 --obstacle-slots 4)"
+            )
 
 
 def _fresh_model(cfg: TrainConfig, env: Any, state: dict[str, Any]) -> Any:

@@ -76,6 +76,12 @@ class Controller(Protocol):
         """Dict form for a ``ParallelEnv``."""
 
 
+# Optional methods the episode loop (formation_env.rollout) looks for:
+# ``reset_envs(mask)`` (refilled batches: a finished environment starts the next
+# episode while the others run) and ``compiled_loop(env)`` (the law and the env's step
+# in one compiled call; contract in formation_env.fused).
+
+
 def get_task(env_or_task: Any) -> TaskInfo:
     """The :class:`TaskInfo` of an env, a wrapped gym env, a vector env or a task."""
     if isinstance(env_or_task, TaskInfo):

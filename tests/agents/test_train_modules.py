@@ -189,3 +189,16 @@ def test_the_trainer_modules_stay_small():
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 assert node.end_lineno - node.lineno + 1 <= 80, (name, node.name)
         importlib.import_module(f"agents.{name}")
+
+
+def test_a_full_observation_policy_is_refused_where_robots_observe_discs(tmp_path):
+    """Its extractor would not read the discs: the error names the k-nearest fix."""
+    from agents.train_config import make_train_config
+    from agents.trainer import train
+
+    cfg = make_train_config(
+        "corridor", "ppo", out=str(tmp_path), total_timesteps=1000, progress_bar=False
+    )
+    with pytest.raises(ValueError, match="--k-neighbours K --obstacle-slots 4"):
+        train(cfg)
+    assert not any(tmp_path.iterdir())  # refused before the run folder
