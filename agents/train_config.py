@@ -135,8 +135,13 @@ class TrainConfig:
             "torch_threads",
         ):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            # A distilled policy may skip PPO: --total-timesteps 0 keeps the DAgger fit.
+            least = 0 if name == "total_timesteps" and self.distill_from else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ValueError(
+                    f"{name} must be an integer >= {least}, got {value!r}"
+                    + (" (0 needs --distill-from)" if name == "total_timesteps" else "")
+                )
         self._check_intervals()
         if not isinstance(self.env_kwargs, dict):
             raise ValueError(
