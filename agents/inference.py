@@ -23,6 +23,7 @@ A policy of another shape (other extractors, activations or action heads) gets
 
 from __future__ import annotations
 
+import functools
 import weakref
 from typing import Any
 
@@ -83,32 +84,57 @@ _BLAS_ONE_THREAD = 65536 * 4
 (``SMP_THRESHOLD_MIN * GEMM_MULTITHREAD_THRESHOLD``). Its worker threads wait by
 spinning: beside any other busy process, one threaded (2880, 64) x (64, 64) product
 took 30 ms here against 1.7 ms on one thread. Without threadpoolctl the products go
-in row blocks that stay below the threshold; with it (:func:`_one_blas_thread`) they
-run whole on one thread, which is faster: that product took 0.31 ms whole against
-0.46 ms in blocks of 64 rows (one thread, idle machine)."""
+in row blocks that stay below the threshold; with it (:func:`_one_blas_thread`) a
+batch whose largest product spans :data:`_WHOLE_FROM` blocks or more runs each
+product whole on one thread, which is faster there: that product took 0.31 ms whole
+against 0.46 ms in blocks of 64 rows (one thread, idle machine)."""
+
+_WHOLE_FROM = 8
+"""Blocks of the largest product from which whole products on one held BLAS thread
+pay for holding it (measured: slower at 16 triangles, about 2 blocks; faster at 16
+teams of ten, about 20, and of thirty, about 45)."""
 
 
-_BLAS_LIMIT: list[Any] = []
-"""``[limiter or None]``: threadpoolctl's limiter of numpy's BLAS, found once."""
+_BLAS_LIBS: list[Any] = []
+"""``[libraries or None]``: threadpoolctl's controllers of numpy's BLAS, found once."""
+
+
+class _OneBlasThread:
+    """Hold BLAS libraries to one thread in a ``with`` block, then restore them.
+
+    threadpoolctl's own ``limit`` re-reads every library's state on each call (about
+    17 us); this calls each library's ``get_num_threads``/``set_num_threads`` only
+    (about 2 us), which matters at a few hundred microseconds per batch.
+    """
+
+    def __init__(self, libs: list[Any]) -> None:
+        self.libs = libs
+        self.saved: list[int] = []
+
+    def __enter__(self) -> None:
+        self.saved = [lib.get_num_threads() for lib in self.libs]
+        for lib in self.libs:
+            lib.set_num_threads(1)
+
+    def __exit__(self, *exc: Any) -> None:
+        for lib, count in zip(self.libs, self.saved, strict=True):
+            lib.set_num_threads(count)
 
 
 def _one_blas_thread() -> Any:
     """A context in which numpy's BLAS runs on the calling thread, or ``None``.
 
-    threadpoolctl's ``limit`` sets OpenBLAS's thread count for the block and puts
-    the user's back after it (about 17 us a call); ``None`` without threadpoolctl or
-    without a BLAS that it can set.
+    ``None`` without threadpoolctl or without a BLAS that it can set.
     """
-    if not _BLAS_LIMIT:
+    if not _BLAS_LIBS:
         try:
             from threadpoolctl import ThreadpoolController
 
-            blas = ThreadpoolController().select(user_api="blas")
-            _BLAS_LIMIT.append(blas if blas.lib_controllers else None)
+            libs = ThreadpoolController().select(user_api="blas").lib_controllers
+            _BLAS_LIBS.append(_OneBlasThread(list(libs)) if libs else None)
         except ImportError:
-            _BLAS_LIMIT.append(None)
-    blas = _BLAS_LIMIT[0]
-    return None if blas is None else blas.limit(limits=1)
+            _BLAS_LIBS.append(None)
+    return _BLAS_LIBS[0]
 
 
 @njit(cache=True, error_model="numpy")
@@ -410,10 +436,18 @@ class CompiledPolicy:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Policy inputs ``(rows, dim)`` -> deterministic actions ``(rows, 2)`` float32."""
         scope = _one_blas_thread()
-        if scope is None:
+        if scope is None or len(obs) * self._row_work < _WHOLE_FROM * _BLAS_ONE_THREAD:
             return self._forward(obs, False)
         with scope:
             return self._forward(obs, True)
+
+    @functools.cached_property
+    def _row_work(self) -> int:
+        """The largest product's ``m * n * k`` per input row (a DeepSets slot is a row)."""
+        dense = [(1, w) for w, _ in [*self._hidden, self._head]]
+        if self.kind == "neighbour_set":
+            dense += [(self._k, w) for w, _ in self._phi]
+        return max(slots * w.shape[0] * w.shape[1] for slots, w in dense)
 
     def _forward(self, obs: np.ndarray, whole: bool) -> np.ndarray:
         x, used = self._features(obs, whole)

@@ -388,7 +388,12 @@ def test_missing_and_corrupt_model_files_get_clear_errors(tmp_path):
 
 
 # ------------------------------------------------------------------- shipped models
-SHIPPED = [("pair", "ppo"), ("triangle", "ppo"), ("triangle", "residual_ppo")]
+SHIPPED = [
+    ("pair", "ppo"),
+    ("triangle", "ppo"),
+    ("triangle", "residual_ppo"),
+    ("corridor", "ppo"),
+]
 
 
 def test_the_required_models_are_shipped():
@@ -646,3 +651,21 @@ def test_shipped_curricula_build_valid_configs(tmp_path):
         assert configs and all(c.run_dir.parent == tmp_path for c in configs)
         for before, after in zip(configs, configs[1:], strict=False):
             assert after.init_from in (None, str(before.run_dir / "model.zip"))
+
+
+def test_a_distilled_policy_may_skip_ppo(tmp_path):
+    """--total-timesteps 0 with --distill-from: the DAgger fit, evaluated, no PPO."""
+    cfg = tiny_config(
+        tmp_path,
+        total_timesteps=0,
+        distill_from="vector_field",
+        distill_rounds=1,
+        eval_every=0,
+    )
+    result = train(cfg)
+    assert result.metadata["total_timesteps"] == 0
+    assert len(result.metadata["distill"]["rounds"]) == 2
+    assert 0.0 <= result.metadata["evaluation"]["success_rate"] <= 1.0
+    assert result.model_path.is_file()
+    with pytest.raises(ValueError, match="0 needs --distill-from"):
+        tiny_config(tmp_path, total_timesteps=0)

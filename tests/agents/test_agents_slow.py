@@ -111,3 +111,18 @@ def test_rllib_tiny_run():
     finally:
         ray.shutdown()
     assert rows[0]["env_steps"] >= 400
+
+
+@pytest.mark.slow
+def test_the_shipped_corridor_model_passes_the_gap_safely_under_the_shield():
+    """corridor_ppo (DAgger from cbf) through the shield: success, nothing touched."""
+    from formation_env.policy import load_controller
+    from formation_env.rollout import rollout
+
+    env = formation_env.vector_env(6, autoreset=False, scenario="corridor")
+    controller = load_controller("shield:ppo", env)
+    episodes = rollout(controller, env, seed=700_000)  # fresh seeds, as docs/training.md
+    for episode in episodes:
+        m = episode.metrics
+        assert m["success"], episode.seed
+        assert not (m["collision"] or m["violation"] or m["obstacle_collision"]), m
