@@ -173,10 +173,15 @@ class CompiledStepsMixin:
             step (``LAW_FALLBACK``): then take that step with :meth:`step`.
 
         Raises:
+            ValueError: ``max_steps`` is not an integer >= 1.
             RuntimeError: as :meth:`step` (no reset, every environment finished), or
                 :meth:`compiled_reason` is not ``None``.
             NonFiniteStateError: as :meth:`step`.
         """
+        if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)):
+            raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+        if max_steps < 1:
+            raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
         reason = self.compiled_reason()
         if reason is not None:
             raise RuntimeError(f"no compiled loop here: {reason}; use step()")

@@ -382,7 +382,8 @@ def rollout_seeds(
     wall = np.zeros(B)
     fused = _compiled(controller, env)
     while not env.done.all():
-        obs, infos, _ = _advance(env, act, fused, obs, wall, tracer.horizon(env))
+        limit = tracer.horizon(env) if fused is not None else 1
+        obs, infos, _ = _advance(env, act, fused, obs, wall, limit)
         finished = infos.get("_formation_episode")
         tracer.sample(env, infos, finished)
         if finished is None:
@@ -457,7 +458,7 @@ def rollout(
     # Frames for videos need every step in Python.
     fused = _compiled(controller, env) if on_step is None else None
     while not env.done.all() and (max_steps is None or steps < max_steps):
-        limit = tracer.horizon(env)
+        limit = tracer.horizon(env) if fused is not None else 1
         if max_steps is not None:
             limit = min(limit, max_steps - steps)
         obs, infos, taken = _advance(env, act, fused, obs, wall, limit)

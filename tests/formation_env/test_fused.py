@@ -154,3 +154,6 @@ def test_compiled_step_needs_a_reset_and_a_running_env():
     assert env.t[0] == 20
     with pytest.raises(RuntimeError, match="finished"):
         env.compiled_step(_wave_loop, (0.5, -1), 5)
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match="max_steps must be an integer >= 1"):
+            env.compiled_step(_wave_loop, (0.5, -1), bad)
