@@ -91,7 +91,7 @@ _METAVARS = {
 
 _SHORT = {
     "scenarios": "mix only: the scenarios as NAME[:TEAMS] entries",
-    "total_timesteps": "Training budget [robot-steps]; 0 with --distill-from: DAgger only",
+    "total_timesteps": "Training budget [robot-steps] (0: the DAgger fit only)",
     "features_width": "k-nearest: DeepSets features per neighbour slot",
     "distill_from": "ppo only: DAgger from this teacher first (.zip or name)",
     "distill_rounds": "DAgger rounds after the teacher's own rollouts",

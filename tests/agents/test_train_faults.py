@@ -97,7 +97,10 @@ def test_help_marks_the_options_the_presets_set(capsys):
         main(["--help"])
     text = " ".join(capsys.readouterr().out.split())
     # The presets differ on the budget and the step size: the table is in the docs.
-    assert "--total-timesteps N Training budget [robot-steps] [per preset]" in text
+    assert (
+        "--total-timesteps N Training budget [robot-steps] (0: the DAgger fit only) "
+        "[per preset]" in text
+    )
     assert "--learning-rate X Adam step size [per preset]" in text
     assert "--gamma X Discount per env step [0.99]" in text
     assert "docs/training.md" in text and "mix residual_ppo:" not in text
