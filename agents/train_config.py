@@ -55,7 +55,9 @@ class TrainConfig:
     algo: str = "ppo"
     """``ppo`` (from scratch) or ``residual_ppo`` (vector field + bounded residual)."""
     total_timesteps: int = 2_000_000
-    """Training budget [robot-steps]: one transition of one robot slot each."""
+    """Training budget [robot-steps]: one transition of one robot slot each. With
+    ``--distill-from``, 0 keeps the DAgger fit without PPO (the final evaluation still
+    runs)."""
     seed: int = 0
     """Seed of torch, the policy's sampling and the training starts."""
     out: str = "runs"

@@ -260,7 +260,7 @@ def test_cli_survives_sigint_and_resumes(tmp_path):
         "triangle",
         "square",
         "--episodes",
-        "24",
+        "48",  # 192 episodes: enough left after the third that the signal lands
         "--batch-size",
         "2",
         "--workers",
@@ -288,7 +288,7 @@ def test_cli_survives_sigint_and_resumes(tmp_path):
     assert proc.returncode == 130, err.decode()
     assert b"--resume" in err
     cut = len(read_episodes(episodes))
-    assert 3 <= cut < 96
+    assert 3 <= cut < 192
     subprocess.run(args + ["--resume"], env=cli_env(), check=True, capture_output=True)
     full = tmp_path / "full"
     subprocess.run(
