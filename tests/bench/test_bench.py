@@ -272,8 +272,15 @@ def test_cli_survives_sigint_and_resumes(tmp_path):
         "--out",
         str(out),
     ]
+    # A shell that starts a job in the background without job control makes it ignore
+    # SIGINT, and Python keeps an ignored SIGINT ignored: give the child the default
+    # disposition, as a terminal's Ctrl-C finds it.
     proc = subprocess.Popen(
-        args, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        args,
+        env=cli_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 60
     episodes = out / "episodes.jsonl"
