@@ -126,3 +126,24 @@ def test_the_shipped_corridor_model_passes_the_gap_safely_under_the_shield():
         m = episode.metrics
         assert m["success"], episode.seed
         assert not (m["collision"] or m["violation"] or m["obstacle_collision"]), m
+
+
+@pytest.mark.slow
+def test_the_general_residual_models_hexagon_failures_are_slow_not_stuck():
+    """The fresh hexagon seeds it fails in 20 s: still moving at the end, done in 40 s.
+
+    docs/training.md ("hexagon and crowd10: what the time limit hides").
+    """
+    from formation_env.policy import load_controller
+    from formation_env.rollout import rollout
+
+    failing = [700_003, 700_023, 700_029, 700_030, 700_034]
+    for max_cycles, solved in ((None, False), (4000, True)):
+        kwargs = {} if max_cycles is None else {"max_cycles": max_cycles}
+        env = formation_env.vector_env(1, autoreset=False, scenario="hexagon", **kwargs)
+        controller = load_controller("residual_ppo", env)
+        for seed in failing:
+            (episode,) = rollout(controller, env, seed=seed)
+            m = episode.metrics
+            assert bool(m["success"]) is solved, (seed, max_cycles, m["final_error_m"])
+            assert not (m["collision"] or m["trapped"]), (seed, m)
