@@ -17,8 +17,11 @@ online learning", 2011):
 
 The rollouts use each scenario's own settings (``dt = 0.01 s``, the benchmark's
 task), on seeds from :data:`DISTILL_SEED_BASE` (apart from every evaluation and
-training seed). PPO then trains on from the fitted policy; the result is a plain
-policy: no base controller runs at acting time. The teacher is a model file
+training seed). PPO then trains on from the fitted policy. A plain student
+(``--algo ppo``) runs no base controller at acting time; a residual student
+(``--algo residual_ppo``) fits the residual that takes its own base to the teacher's
+action (:func:`residual_target`): the way to copy a residual model into a smaller
+network (``--features-width``, ``--net-arch``). The teacher is a model file
 (``.zip``, e.g. a residual PPO model, given with or without its suffix) or any
 controller name (``residual_ppo``: the shipped model of each scenario).
 """
@@ -31,7 +34,7 @@ import numpy as np
 
 from agents.train_meta import model_metadata
 
-__all__ = ["DISTILL_SEED_BASE", "STRIDE", "distill", "teacher_file"]
+__all__ = ["DISTILL_SEED_BASE", "STRIDE", "distill", "residual_target", "teacher_file"]
 
 DISTILL_SEED_BASE = 5_000_000
 """First seed of the distillation rollouts (training starts at 1 000 000 + 10 000 x seed,
@@ -63,6 +66,22 @@ def teacher_file(source: str) -> Any:
     if str(source).endswith(".zip"):
         return model_zip(source)
     return None if source in available_controllers() else model_zip(source)
+
+
+def residual_target(target: np.ndarray, base: np.ndarray, scale: float) -> np.ndarray:
+    """The residual output that takes ``base`` to the teacher's action ``target``.
+
+    A residual student acts ``clip(base + scale * clip(r, -1, 1), -1, 1)``, so it
+    fits ``r = (target - base) / scale``, clipped to the residual's range ``[-1, 1]``
+    (beyond it the action cannot follow the teacher anyway).
+
+    Args:
+        target: ``(..., 2)`` the teacher's normalised actions.
+        base: ``(..., 2)`` the student's base actions.
+        scale: the student's residual bound [``u_max``], positive.
+    """
+    residual = (np.asarray(target, np.float64) - base) / scale
+    return np.clip(residual, -1.0, 1.0).astype(np.float32)
 
 
 def _teacher(source: str, env: Any) -> Any:
@@ -100,9 +119,12 @@ class _Recorder:
         target = np.asarray(self.teacher.act_batch(observations), np.float32)
         inputs, base = self.student.policy_input(observations)
         if self._calls % STRIDE == 0:
+            label = target
+            if base is not None:  # a residual student fits its residual's output
+                label = residual_target(target, base, self.student.residual_scale)
             live = ~np.asarray(self.env.done, bool)
             self.inputs.append(inputs[live].reshape(-1, inputs.shape[-1]))
-            self.targets.append(target[live].reshape(-1, 2))
+            self.targets.append(label[live].reshape(-1, 2))
         self._calls += 1
         return self.student.act_input(inputs, base) if self.acts else target
 
@@ -167,7 +189,8 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
     """Fit ``model``'s policy to the teacher ``cfg.distill_from`` (DAgger rounds).
 
     Args:
-        model: the fresh SB3 PPO model (plain: not ``cfg.residual``).
+        model: the fresh SB3 PPO model (plain, or residual: then the samples'
+            targets are :func:`residual_target`'s, over the student's own base).
         cfg: the :class:`agents.train_config.TrainConfig` (``distill_from``,
             ``distill_rounds``, the scenarios and their teams, the input layout).
 

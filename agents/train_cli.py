@@ -93,7 +93,7 @@ _SHORT = {
     "scenarios": "mix only: the scenarios as NAME[:TEAMS] entries",
     "total_timesteps": "Training budget [robot-steps] (0: the DAgger fit only)",
     "features_width": "k-nearest: DeepSets features per neighbour slot",
-    "distill_from": "ppo only: DAgger from this teacher first (.zip or name)",
+    "distill_from": "DAgger from this teacher first (.zip or name)",
     "distill_rounds": "DAgger rounds after the teacher's own rollouts",
     "obstacle_slots": "k-nearest: obstacle slots the policy reads (0 or 4)",
     "resume": "Continue the run folder's latest checkpoint",

@@ -43,9 +43,10 @@ class TrainConfig:
     features_width: int = 64
     """k-nearest policies: features per neighbour slot of the DeepSets extractor."""
     distill_from: str | None = None
-    """``ppo`` only: before PPO, fit the policy to this teacher by DAgger
-    (``agents.distill``): a model file (``.zip``) or a controller name (e.g.
-    ``residual_ppo``, the shipped model of each scenario)."""
+    """Before PPO, fit the policy to this teacher by DAgger (``agents.distill``): a
+    model file (``.zip``) or a controller name (e.g. ``residual_ppo``, the shipped
+    model of each scenario). A residual policy fits the residual that takes its base
+    to the teacher's action."""
     distill_rounds: int = 4
     """``--distill-from``: DAgger rounds after the teacher's own rollouts."""
     obstacle_slots: int = 0
@@ -181,12 +182,6 @@ class TrainConfig:
     def _check_distill(self) -> None:
         if self.distill_from is None:
             return
-        if self.residual:
-            raise ValueError(
-                f"--distill-from fits a plain policy; it needs --algo "
-                f"{self.algorithm}, not "
-                f"{self.algo!r} (a residual policy starts from its base already)"
-            )
         rounds = self.distill_rounds
         if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 0:
             raise ValueError(f"distill_rounds must be an integer >= 0, got {rounds!r}")

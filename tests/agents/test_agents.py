@@ -582,8 +582,67 @@ def test_distill_fits_a_plain_policy_to_its_teacher(tmp_path):
     recorded = _Recorder(probe, teacher, student, acts=False).act_batch(obs)
     assert isinstance(recorded, np.ndarray)
     np.testing.assert_array_equal(recorded, target)
-    with pytest.raises(ValueError, match="needs --algo ppo"):
-        tiny_config(tmp_path, algo="residual_ppo", distill_from="vector_field")
+
+
+def test_distill_fits_a_residual_student_to_its_teacher(tmp_path):
+    """A residual student of Khatib's law over the paper's field (its base).
+
+    Its labels are the residuals that take its base to the teacher's action; on the
+    teacher's own states of fresh episodes the fitted residual is far closer to
+    them than the fresh policy's.
+    """
+    from agents.controller import LearnedController
+    from agents.distill import _Recorder, residual_target
+    from agents.inference import compiled
+    from agents.suite import training_env
+    from agents.train import build_model
+    from formation_env.rollout import rollout
+
+    cfg = tiny_config(
+        tmp_path,
+        algo="residual_ppo",
+        distill_from="khatib",
+        distill_rounds=2,
+        num_teams=8,
+        total_timesteps=0,
+        eval_every=0,
+    )
+    fresh = build_model(cfg, training_env(cfg)[0])
+    result = train(cfg)
+    assert result.metadata["algo"] == "residual_ppo"
+    assert len(result.metadata["distill"]["rounds"]) == 3
+    probe = formation_env.vector_env(4, scenario="pair", autoreset=False, max_cycles=40)
+    teacher = formation_env.policy.load_controller("khatib", probe)
+    student = LearnedController(probe, result.model, result.metadata)
+    recorder = _Recorder(probe, teacher, student, acts=False)
+    rollout(recorder, probe, seed=123)
+    inputs, labels = np.concatenate(recorder.inputs), np.concatenate(recorder.targets)
+    error = [
+        np.mean((np.clip(compiled(m.policy)(inputs), -1, 1) - labels) ** 2)
+        for m in (fresh, result.model)
+    ]
+    assert error[1] < 0.6 * error[0], error
+    # The recorder returns the teacher's action and records the residual label.
+    probe = formation_env.vector_env(4, scenario="pair", autoreset=False)
+    obs, _ = probe.reset(seed=5)
+    recorder = _Recorder(probe, teacher, student, acts=False)
+    target = teacher.act_batch(obs)
+    np.testing.assert_array_equal(recorder.act_batch(obs), target)
+    _, base = student.policy_input(obs)
+    label = residual_target(target, base, student.residual_scale)
+    np.testing.assert_array_equal(recorder.targets[0], label.reshape(-1, 2))
+
+
+def test_residual_target_inverts_the_composition_and_clips():
+    from agents.distill import residual_target
+    from agents.residual import compose
+
+    base = np.array([[0.2, -0.9], [0.0, 0.0]])
+    target = np.array([[0.4, -0.8], [1.0, -1.0]], np.float32)
+    label = residual_target(target, base, 0.5)
+    np.testing.assert_allclose(label, [[0.4, 0.2], [1.0, -1.0]], rtol=1e-6)
+    np.testing.assert_allclose(compose(base, label, 0.5)[0], target[0], rtol=1e-6)
+    assert label.dtype == np.float32
 
 
 def test_a_mix_model_records_each_scenarios_task_family(tmp_path):
