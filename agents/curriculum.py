@@ -44,11 +44,22 @@ class Stage:
         overrides: :class:`agents.train_config.TrainConfig` fields over the preset of the
             curriculum's ``(scenario, algo)``.
         from_previous: start from the previous stage's selected model.
+        previous_as: how the previous model is used: ``"init_from"`` (its weights,
+            the same network) or ``"distill_from"`` (the teacher of a DAgger fit,
+            any network: a smaller copy).
     """
 
     name: str
     overrides: dict[str, Any] = field(default_factory=dict)
     from_previous: bool = True
+    previous_as: str = "init_from"
+
+    def __post_init__(self) -> None:
+        if self.previous_as not in ("init_from", "distill_from"):
+            raise ValueError(
+                f"Stage {self.name!r}: previous_as must be 'init_from' or "
+                f"'distill_from', got {self.previous_as!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -194,8 +205,8 @@ def _finished(run_dir: Path) -> bool:
 def stage_configs(name: str, **common: Any) -> list[TrainConfig]:
     """The :class:`agents.train_config.TrainConfig` of every stage, in order.
 
-    ``init_from`` of a stage that starts from the previous one points at that
-    stage's ``model.zip``.
+    ``init_from`` (or ``distill_from``, see :class:`Stage`) of a stage that starts
+    from the previous one points at that stage's ``model.zip``.
 
     Args:
         name: a key of :data:`CURRICULA`.
@@ -208,7 +219,7 @@ def stage_configs(name: str, **common: Any) -> list[TrainConfig]:
     for i, stage in enumerate(cur.stages):
         overrides = dict(stage.overrides) | dict(common) | {"run_name": dirs[i].name}
         if stage.from_previous and i:
-            overrides["init_from"] = str(dirs[i - 1] / "model.zip")
+            overrides[stage.previous_as] = str(dirs[i - 1] / "model.zip")
         configs.append(make_train_config(cur.scenario, cur.algo, **overrides))
     return configs
 

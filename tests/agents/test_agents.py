@@ -709,7 +709,18 @@ def test_shipped_curricula_build_valid_configs(tmp_path):
         configs = stage_configs(name, out=str(tmp_path))
         assert configs and all(c.run_dir.parent == tmp_path for c in configs)
         for before, after in zip(configs, configs[1:], strict=False):
-            assert after.init_from in (None, str(before.run_dir / "model.zip"))
+            previous = str(before.run_dir / "model.zip")
+            assert previous in (after.init_from, after.distill_from) or (
+                after.init_from is None
+            )
+
+
+def test_a_stage_uses_the_previous_model_as_weights_or_teacher():
+    from agents.curriculum import Stage
+
+    assert Stage("copy", previous_as="distill_from").previous_as == "distill_from"
+    with pytest.raises(ValueError, match="previous_as must be"):
+        Stage("copy", previous_as="teacher")
 
 
 def test_a_distilled_policy_may_skip_ppo(tmp_path):
