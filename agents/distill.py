@@ -79,7 +79,15 @@ def residual_target(target: np.ndarray, base: np.ndarray, scale: float) -> np.nd
         target: ``(..., 2)`` the teacher's normalised actions.
         base: ``(..., 2)`` the student's base actions.
         scale: the student's residual bound [``u_max``], positive.
+
+    Raises:
+        ValueError: ``scale`` is not a positive finite number.
     """
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(
+            f"scale must be a positive finite residual bound [u_max], got {scale!r}; "
+            f"a residual model's is its metadata's residual_scale (e.g. 0.5)"
+        )
     residual = (np.asarray(target, np.float64) - base) / scale
     return np.clip(residual, -1.0, 1.0).astype(np.float32)
 

@@ -643,6 +643,9 @@ def test_residual_target_inverts_the_composition_and_clips():
     np.testing.assert_allclose(label, [[0.4, 0.2], [1.0, -1.0]], rtol=1e-6)
     np.testing.assert_allclose(compose(base, label, 0.5)[0], target[0], rtol=1e-6)
     assert label.dtype == np.float32
+    for bad in (0.0, -0.5, float("nan")):
+        with pytest.raises(ValueError, match="scale must be a positive finite"):
+            residual_target(target, base, bad)
 
 
 def test_a_mix_model_records_each_scenarios_task_family(tmp_path):
