@@ -28,6 +28,7 @@ controller name (``residual_ppo``: the shipped model of each scenario).
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
@@ -231,13 +232,22 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
         x, y, success = _collect(cfg, model, meta, round_, teams)
         inputs, targets = np.concatenate([inputs, x]), np.concatenate([targets, y])
         mse = _fit(policy, inputs, targets, cfg.seed + round_)
+        actor = "teacher" if round_ == 0 else "student"
         record["rounds"].append(
             {
-                "actor": "teacher" if round_ == 0 else "student",
+                "actor": actor,
                 "success": success,
                 "samples": int(len(inputs)),
                 "mse": mse,
             }
+        )
+        # A round takes minutes on a mixture: say where the fit is.
+        print(
+            f"formation-train: DAgger round {round_}/{cfg.distill_rounds} ({actor}'s "
+            f"rollouts): mean success {np.mean(list(success.values())):.2f}, "
+            f"{len(inputs)} samples, fit MSE {mse:.2e}",
+            file=sys.stderr,
+            flush=True,
         )
     policy.set_training_mode(False)
     return record

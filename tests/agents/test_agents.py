@@ -726,7 +726,7 @@ def test_a_stage_uses_the_previous_model_as_weights_or_teacher():
         Stage("copy", previous_as="teacher")
 
 
-def test_a_distilled_policy_may_skip_ppo(tmp_path):
+def test_a_distilled_policy_may_skip_ppo(tmp_path, capsys):
     """--total-timesteps 0 with --distill-from: the DAgger fit, evaluated, no PPO."""
     cfg = tiny_config(
         tmp_path,
@@ -740,5 +740,9 @@ def test_a_distilled_policy_may_skip_ppo(tmp_path):
     assert len(result.metadata["distill"]["rounds"]) == 2
     assert 0.0 <= result.metadata["evaluation"]["success_rate"] <= 1.0
     assert result.model_path.is_file()
+    # Each round reports its progress (rounds take minutes on a mixture).
+    progress = capsys.readouterr().err
+    assert "DAgger round 0/1 (teacher's rollouts)" in progress
+    assert "DAgger round 1/1 (student's rollouts)" in progress
     with pytest.raises(ValueError, match="0 needs --distill-from"):
         tiny_config(tmp_path, total_timesteps=0)
