@@ -29,6 +29,7 @@ controller name (``residual_ppo``: the shipped model of each scenario).
 from __future__ import annotations
 
 import sys
+import time
 from typing import Any
 
 import numpy as np
@@ -206,7 +207,8 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
     Returns:
         A record for the model's metadata: teacher, samples, the fit's mean squared
         error per round, and the teacher's (round 0) and the student's (later
-        rounds) success rate per scenario on the rollouts.
+        rounds) success rate per scenario on the rollouts, and the fit's wall time
+        (``wall_time_s`` [s]).
     """
     from agents.suite import MIX, parse_scenarios
     from agents.suite import scenario_task as get_task_of
@@ -221,6 +223,7 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
     policy.set_training_mode(True)
     inputs = np.empty((0, policy.observation_space.shape[0]), np.float32)
     targets = np.empty((0, 2), np.float32)
+    started = time.perf_counter()
     record: dict[str, Any] = {"teacher": cfg.distill_from, "rounds": []}
     path = teacher_file(cfg.distill_from)
     if path is not None:
@@ -250,4 +253,6 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
             flush=True,
         )
     policy.set_training_mode(False)
+    # PPO's clock starts after the fit: the fit's own time is kept here.
+    record["wall_time_s"] = round(time.perf_counter() - started, 1)
     return record

@@ -265,6 +265,12 @@ def _curricula() -> list[str]:
     return sorted(CURRICULA)
 
 
+def _dagger_time(meta: dict) -> str:
+    """``", after a DAgger fit of N s"`` for a distilled model, else ``""``."""
+    seconds = (meta.get("distill") or {}).get("wall_time_s")
+    return "" if seconds is None else f", after a DAgger fit of {seconds:.0f} s"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point of ``formation-train``."""
     args = vars(_parser().parse_args(argv))
@@ -285,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{vf['collision_rate']:.1%}); trained {meta['total_timesteps']} robot-steps "
         f"in {meta['train_wall_time_s']:.0f} s ({meta['env_steps_per_s']:.0f} "
         f"robot-steps/s) "
-        f"(env share {meta['env_share']:.1%}); model {result.model_path}"
+        f"(env share {meta['env_share']:.1%}){_dagger_time(meta)}; model "
+        f"{result.model_path}"
     )
     if export:
         from agents.model_file import write_metadata

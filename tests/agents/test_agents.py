@@ -347,6 +347,15 @@ def test_cli_trains_and_exports(tmp_path, capsys):
     assert main(["--algo", "dqn"]) == 2
 
 
+def test_the_summary_line_counts_a_dagger_fit_apart_from_ppo():
+    from agents.train_cli import _dagger_time
+
+    assert _dagger_time({"distill": {"rounds": [], "wall_time_s": 725.4}}) == (
+        ", after a DAgger fit of 725 s"
+    )
+    assert _dagger_time({}) == "" and _dagger_time({"distill": None}) == ""
+
+
 def test_presets_merge_overrides():
     cfg = make_config("triangle", "residual_ppo", env_kwargs={"max_cycles": 10}, seed=3)
     assert cfg.env_kwargs["max_cycles"] == 10 and cfg.env_kwargs["dt"] == 0.05
@@ -744,5 +753,7 @@ def test_a_distilled_policy_may_skip_ppo(tmp_path, capsys):
     progress = capsys.readouterr().err
     assert "DAgger round 0/1 (teacher's rollouts)" in progress
     assert "DAgger round 1/1 (student's rollouts)" in progress
+    # PPO's clock starts after the fit; the fit keeps its own time.
+    assert result.metadata["distill"]["wall_time_s"] > 0
     with pytest.raises(ValueError, match="0 needs --distill-from"):
         tiny_config(tmp_path, total_timesteps=0)
