@@ -109,6 +109,18 @@ _SUITE_STAGE = {
     "checkpoint_every": 1_000_000,
 }
 
+# The general models ship as copies into a DeepSets branch half as wide (32 features
+# a slot): DAgger from the previous stage's model on the whole suite, no PPO after it.
+# The copy acts in about 0.7 of the time (the speed target of docs/speed.md), with the
+# same fresh-seed results within noise (docs/training.md).
+_SMALL_STAGE = {
+    "scenarios": _SUITE,
+    "obstacle_slots": 4,
+    "features_width": 32,
+    "distill_rounds": 4,
+    "total_timesteps": 0,
+}
+
 CURRICULA: dict[str, Curriculum] = {
     c.name: c
     for c in (
@@ -119,10 +131,12 @@ CURRICULA: dict[str, Curriculum] = {
             (
                 Stage("mixture", {}, from_previous=False),
                 Stage("suite", _SUITE_STAGE),
+                Stage("small", _SMALL_STAGE, previous_as="distill_from"),
             ),
             "The general residual model: the 12-scenario mixture from scratch (the "
             "mix preset), then the whole suite with obstacle slots and a "
-            "faster-convergence reward.",
+            "faster-convergence reward, then a copy into a half-width DeepSets "
+            "branch (DAgger).",
         ),
         Curriculum(
             "mix_ppo",
@@ -142,9 +156,11 @@ CURRICULA: dict[str, Curriculum] = {
                     },
                     from_previous=False,
                 ),
+                Stage("small", _SMALL_STAGE, previous_as="distill_from"),
             ),
             "The general plain model: DAgger from the shipped residual models "
-            "(residual_ppo of each scenario), then PPO on the whole suite.",
+            "(residual_ppo of each scenario), then PPO on the whole suite, then a "
+            "copy into a half-width DeepSets branch (DAgger).",
         ),
         Curriculum(
             "triangle_ppo",

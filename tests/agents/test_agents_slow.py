@@ -137,7 +137,7 @@ def test_the_general_residual_models_hexagon_failures_are_slow_not_stuck():
     from formation_env.policy import load_controller
     from formation_env.rollout import rollout
 
-    failing = [700_003, 700_023, 700_029, 700_030, 700_034]
+    failing = [700_003, 700_010, 700_019, 700_030, 700_034]
     for max_cycles, solved in ((None, False), (4000, True)):
         kwargs = {} if max_cycles is None else {"max_cycles": max_cycles}
         env = formation_env.vector_env(1, autoreset=False, scenario="hexagon", **kwargs)

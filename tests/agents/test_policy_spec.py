@@ -33,7 +33,17 @@ def _zip_kwargs(name: str) -> dict:
 @pytest.mark.parametrize(
     "name, cfg, n_agents",
     [
-        ("mix_ppo", {"k_neighbours": 6, "obstacle_slots": 4, "log_std_init": -1.5}, 0),
+        ("mix_ppo", {"k_neighbours": 6, "obstacle_slots": 4, "features_width": 32}, 0),
+        (
+            "mix_residual_ppo",
+            {
+                "algo": "residual_ppo",
+                "k_neighbours": 6,
+                "obstacle_slots": 4,
+                "features_width": 32,
+            },
+            0,
+        ),
         ("triangle_residual_ppo", {"algo": "residual_ppo"}, 3),
         ("pair_ppo", {}, 2),
     ],
@@ -93,3 +103,24 @@ def test_a_full_observation_network_needs_the_team_size():
     meta = json.loads((PRETRAINED / "pair_ppo.json").read_text())
     with pytest.raises(ValueError, match="pass net_arch"):
         policy_spec(meta)
+
+
+@pytest.mark.parametrize("name", ["mix_ppo", "mix_residual_ppo"])
+def test_a_shipped_general_model_is_its_curriculums_last_stage(name):
+    """``formation-train --curriculum NAME`` rebuilds the shipped model's settings.
+
+    Only the teacher's path differs: the shipped copy names the file it was fitted
+    to (the model shipped before it, by hash), the curriculum its previous stage.
+    """
+    import dataclasses
+
+    from agents.curriculum import stage_configs
+
+    last = dataclasses.asdict(stage_configs(name)[-1])
+    meta = json.loads((PRETRAINED / f"{name}.json").read_text())
+    assert meta["curriculum"] == name
+    shipped = dict(meta["train_config"])
+    assert last.pop("distill_from").endswith("model.zip")
+    assert shipped.pop("distill_from") == meta["distill"]["teacher"]
+    assert len(meta["distill"]["teacher_sha256"]) == 64
+    assert last == shipped
