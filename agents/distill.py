@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.distill_state import resume_fit, save_round
 from agents.train_meta import model_metadata
 
 __all__ = ["DISTILL_SEED_BASE", "STRIDE", "distill", "residual_target", "teacher_file"]
@@ -221,17 +222,19 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
     meta = model_metadata(cfg, get_task_of(teams[0][0]), {})
     policy = model.policy
     policy.set_training_mode(True)
-    inputs = np.empty((0, policy.observation_space.shape[0]), np.float32)
-    targets = np.empty((0, 2), np.float32)
     started = time.perf_counter()
-    record: dict[str, Any] = {"teacher": cfg.distill_from, "rounds": []}
-    path = teacher_file(cfg.distill_from)
-    if path is not None:
-        from agents.runstate import sha256_file
-
-        # The file may be replaced later (a newer shipped model): keep which it was.
-        record["teacher_sha256"] = sha256_file(path)
-    for round_ in range(cfg.distill_rounds + 1):
+    kept = resume_fit(cfg, policy)
+    if kept is None:
+        inputs = np.empty((0, policy.observation_space.shape[0]), np.float32)
+        targets = np.empty((0, 2), np.float32)
+        record, first, before = _new_record(cfg), 0, 0.0
+    else:  # a resumed run: go on after its last complete round
+        inputs, targets, record = kept.inputs, kept.targets, kept.record
+        first, before = kept.round + 1, kept.elapsed_s
+        print(
+            f"formation-train: DAgger resumes after round {kept.round}", file=sys.stderr
+        )
+    for round_ in range(first, cfg.distill_rounds + 1):
         x, y, success = _collect(cfg, model, meta, round_, teams)
         inputs, targets = np.concatenate([inputs, x]), np.concatenate([targets, y])
         mse = _fit(policy, inputs, targets, cfg.seed + round_)
@@ -244,6 +247,9 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
                 "mse": mse,
             }
         )
+        # PPO's clock starts after the fit: the fit's own time is kept here.
+        record["wall_time_s"] = round(before + time.perf_counter() - started, 1)
+        save_round(cfg, policy, round_, (x, y), record)
         # A round takes minutes on a mixture: say where the fit is.
         print(
             f"formation-train: DAgger round {round_}/{cfg.distill_rounds} ({actor}'s "
@@ -253,6 +259,16 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
             flush=True,
         )
     policy.set_training_mode(False)
-    # PPO's clock starts after the fit: the fit's own time is kept here.
-    record["wall_time_s"] = round(time.perf_counter() - started, 1)
+    return record
+
+
+def _new_record(cfg: Any) -> dict[str, Any]:
+    """The record of a fit that starts: its teacher (and the teacher file's hash)."""
+    record: dict[str, Any] = {"teacher": cfg.distill_from, "rounds": []}
+    path = teacher_file(cfg.distill_from)
+    if path is not None:
+        from agents.runstate import sha256_file
+
+        # The file may be replaced later (a newer shipped model): keep which it was.
+        record["teacher_sha256"] = sha256_file(path)
     return record

@@ -32,6 +32,7 @@ __all__ = [
     "RESUMABLE",
     "check_run_dir",
     "fresh_state",
+    "refuse_changed_settings",
     "resume_checkpoint",
     "truncate_evaluations",
 ]
@@ -79,6 +80,22 @@ def check_run_dir(cfg: TrainConfig) -> None:
         saved = json.loads((run_dir / "config.json").read_text())
     except (OSError, ValueError):
         return  # torn or missing: the checkpoint decides
+    refuse_changed_settings(saved, cfg, "its config.json")
+
+
+def refuse_changed_settings(
+    saved: dict[str, Any], cfg: TrainConfig, where: str
+) -> None:
+    """Refuse to resume with a setting outside :data:`RESUMABLE` changed.
+
+    Args:
+        saved: the settings the run was started with (``asdict`` of its config).
+        cfg: the settings of the resuming call.
+        where: where ``saved`` was read, for the message.
+
+    Raises:
+        ValueError: naming each changed setting, old and new value.
+    """
     mine = asdict(cfg)
     changed = [
         f"{k}: {saved[k]!r} -> {mine[k]!r}"
@@ -87,9 +104,9 @@ def check_run_dir(cfg: TrainConfig) -> None:
     ]
     if changed:
         raise ValueError(
-            f"--resume: {run_dir} was started with other settings ({'; '.join(changed)})"
-            f"; resume with the run's settings (see its config.json) or start a new "
-            f"--run-name"
+            f"--resume: {cfg.run_dir} was started with other settings "
+            f"({'; '.join(changed)}); resume with the run's settings (see {where}) or "
+            f"start a new --run-name"
         )
 
 
@@ -155,12 +172,15 @@ def resume_checkpoint(cfg: TrainConfig, env: Any) -> tuple[Any, dict[str, Any] |
         truncate_evaluations(run_dir / "evaluations.jsonl", ckpt.timesteps)
         print(f"formation-train: resuming from {ckpt.zip_path}", file=sys.stderr)
         return model, state
+    # A run stopped in its DAgger fit has no PPO checkpoint yet, but keeps its rounds.
+    fit = (run_dir / "dagger" / "progress.json").is_file()
     warnings.warn(
-        f"--resume: no complete checkpoint in {run_dir / 'checkpoints'}; starting "
-        f"the run over",
+        f"--resume: no complete checkpoint in {run_dir / 'checkpoints'}; "
+        + ("the DAgger fit goes on from its last complete round" if fit else
+           "starting the run over"),
         RuntimeWarning,
         stacklevel=3,
-    )
+    )  # fmt: skip
     return None, None
 
 

@@ -28,6 +28,7 @@ from typing import Any
 from agents.algorithms import build_model
 from agents.callbacks import BoundaryCallback, make_callbacks
 from agents.distill import distill
+from agents.distill_state import discard as discard_fit
 from agents.resume import check_run_dir, fresh_state, resume_checkpoint
 from agents.runstate import atomic_write, read_jsonl
 from agents.suite import evaluate_config, scenario_task, training_env
@@ -101,6 +102,7 @@ def train(cfg: TrainConfig) -> RunResult:
     boundary.boundary(final=True)
     atomic_write(run_dir / "last_model.zip", model_bytes(model))
     meta = _finish(cfg, task, state, boundary, learn_time)
+    discard_fit(run_dir)  # the run has ended: its DAgger samples are not needed
     env.close()
     return RunResult(run_dir / "model.zip", meta, model)
 

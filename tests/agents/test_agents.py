@@ -735,6 +735,50 @@ def test_a_stage_uses_the_previous_model_as_weights_or_teacher():
         Stage("copy", previous_as="teacher")
 
 
+def test_an_interrupted_dagger_fit_resumes_after_its_last_round(tmp_path, monkeypatch):
+    """Ctrl-C in round 2 of 3: ``--resume`` goes on from round 2, with the same model."""
+    import agents.distill as distill_module
+    from agents.distill_state import FOLDER
+
+    def config(name, **extra):
+        settings = dict(total_timesteps=0, distill_from="vector_field",
+                        distill_rounds=2, eval_every=0, run_name=name)  # fmt: skip
+        return tiny_config(tmp_path, **(settings | extra))
+
+    clean = train(config("clean"))
+    collect, rounds_run = distill_module._collect, []
+
+    def interrupted(cfg, model, meta, round_, teams):
+        if round_ == 2 and not cfg.resume:
+            raise KeyboardInterrupt
+        rounds_run.append(round_)
+        return collect(cfg, model, meta, round_, teams)
+
+    monkeypatch.setattr(distill_module, "_collect", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train(config("stopped"))
+    kept = tmp_path / "stopped" / FOLDER
+    assert sorted(p.name for p in kept.iterdir()) == [
+        "policy_1.pt", "progress.json", "round_0.npz", "round_1.npz",
+    ]  # fmt: skip
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(config("stopped"))
+    with pytest.raises(ValueError, match="distill_rounds: 2 -> 3"):
+        train(config("stopped", resume=True, distill_rounds=3))
+    rounds_run.clear()
+    resumed = train(config("stopped", resume=True))
+    assert rounds_run == [2]  # rounds 0 and 1 were not run again
+    assert not kept.exists()  # the run ended: its samples are removed
+    before, after = clean.model.policy.state_dict(), resumed.model.policy.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    strip = [{k: r[k] for k in ("actor", "samples", "mse")} for r in
+             clean.metadata["distill"]["rounds"]]  # fmt: skip
+    assert strip == [
+        {k: r[k] for k in ("actor", "samples", "mse")}
+        for r in resumed.metadata["distill"]["rounds"]
+    ]
+
+
 def test_a_distilled_policy_may_skip_ppo(tmp_path, capsys):
     """--total-timesteps 0 with --distill-from: the DAgger fit, evaluated, no PPO."""
     cfg = tiny_config(
