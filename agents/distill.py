@@ -204,6 +204,8 @@ def distill(model: Any, cfg: Any) -> dict[str, Any]:
             targets are :func:`residual_target`'s, over the student's own base).
         cfg: the :class:`agents.train_config.TrainConfig` (``distill_from``,
             ``distill_rounds``, the scenarios and their teams, the input layout).
+            Each round is kept in the run folder; with ``cfg.resume`` a fit kept
+            there goes on after its last complete round (:mod:`agents.distill_state`).
 
     Returns:
         A record for the model's metadata: teacher, samples, the fit's mean squared
