@@ -20,9 +20,11 @@ fit its own optimiser and seeded generator. The folder holds every sample of the
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
-import shutil
+import re
+import zipfile
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -98,21 +100,49 @@ def resume_fit(cfg: Any, policy: Any) -> FitState | None:
     folder = cfg.run_dir / FOLDER
     if not (cfg.resume and (folder / "progress.json").is_file()):
         return None
-    progress = json.loads((folder / "progress.json").read_text())
-    refuse_changed_settings(progress["config"], cfg, f"{folder / 'progress.json'}")
-    last = int(progress["round"])
-    state = torch.load(folder / f"policy_{last}.pt", weights_only=True)
-    policy.load_state_dict(state)
-    inputs, targets = [], []
-    for round_ in range(last + 1):
-        with np.load(folder / f"round_{round_}.npz") as kept:
-            inputs.append(kept["inputs"])
-            targets.append(kept["targets"])
+    try:
+        progress = json.loads((folder / "progress.json").read_text())
+        config, last = progress["config"], int(progress["round"])
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise _torn(folder, error) from None
+    refuse_changed_settings(config, cfg, f"{folder / 'progress.json'}")
+    try:
+        state = torch.load(folder / f"policy_{last}.pt", weights_only=True)
+        policy.load_state_dict(state)
+        inputs, targets = [], []
+        for round_ in range(last + 1):
+            with np.load(folder / f"round_{round_}.npz") as kept:
+                inputs.append(kept["inputs"])
+                targets.append(kept["targets"])
+    except (OSError, ValueError, KeyError, RuntimeError, zipfile.BadZipFile) as error:
+        raise _torn(folder, error) from None
     return FitState(
         last, np.concatenate(inputs), np.concatenate(targets), progress["record"]
     )
 
 
+def _torn(folder: Path, error: BaseException) -> ValueError:
+    return ValueError(
+        f"--resume: the DAgger rounds kept in {folder} cannot be read "
+        f"({type(error).__name__}: {error}); remove that folder to start the fit over"
+    )
+
+
+_OWN = re.compile(r"round_\d+\.npz|policy_\d+\.pt|progress\.json")
+"""The names :func:`save_round` writes: the only files :func:`discard` removes."""
+
+
 def discard(run_dir: Path) -> None:
-    """Remove the fit's folder once the run has ended (its samples are large)."""
-    shutil.rmtree(Path(run_dir) / FOLDER, ignore_errors=True)
+    """Remove the fit's files once the run has ended (its samples are large).
+
+    Only the files :func:`save_round` writes; the folder goes too if nothing else
+    is left in it.
+    """
+    folder = Path(run_dir) / FOLDER
+    if not folder.is_dir():
+        return
+    for path in folder.iterdir():
+        if _OWN.fullmatch(path.name):
+            path.unlink(missing_ok=True)
+    with contextlib.suppress(OSError):  # not empty: a file that is not ours stays
+        folder.rmdir()

@@ -779,6 +779,28 @@ def test_an_interrupted_dagger_fit_resumes_after_its_last_round(tmp_path, monkey
     ]
 
 
+def test_dagger_state_removes_only_its_own_files_and_names_a_torn_one(tmp_path):
+    from types import SimpleNamespace
+
+    from agents.distill_state import FOLDER, discard, resume_fit
+
+    folder = tmp_path / FOLDER
+    folder.mkdir()
+    for name in ("round_0.npz", "policy_3.pt", "progress.json", "notes.txt"):
+        (folder / name).write_text("x")
+    discard(tmp_path)
+    assert [p.name for p in folder.iterdir()] == ["notes.txt"]  # not ours: kept
+    (folder / "notes.txt").unlink()
+    discard(tmp_path)
+    assert not folder.exists()
+    folder.mkdir()
+    (folder / "progress.json").write_text('{"round": 1')  # torn
+    cfg = SimpleNamespace(run_dir=tmp_path, resume=True)
+    with pytest.raises(ValueError, match="cannot be read.*remove that folder"):
+        resume_fit(cfg, policy=None)
+    assert resume_fit(SimpleNamespace(run_dir=tmp_path, resume=False), None) is None
+
+
 def test_a_distilled_policy_may_skip_ppo(tmp_path, capsys):
     """--total-timesteps 0 with --distill-from: the DAgger fit, evaluated, no PPO."""
     cfg = tiny_config(
