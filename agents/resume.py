@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from agents.algorithms import ALGORITHMS
+from agents.distill_state import FOLDER as FIT_FOLDER
 from agents.runstate import (
     atomic_write,
     find_checkpoints,
@@ -173,7 +174,7 @@ def resume_checkpoint(cfg: TrainConfig, env: Any) -> tuple[Any, dict[str, Any] |
         print(f"formation-train: resuming from {ckpt.zip_path}", file=sys.stderr)
         return model, state
     # A run stopped in its DAgger fit has no PPO checkpoint yet, but keeps its rounds.
-    fit = (run_dir / "dagger" / "progress.json").is_file()
+    fit = (run_dir / FIT_FOLDER / "progress.json").is_file()
     warnings.warn(
         f"--resume: no complete checkpoint in {run_dir / 'checkpoints'}; "
         + ("the DAgger fit goes on from its last complete round" if fit else
