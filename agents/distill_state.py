@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from agents.runstate import atomic_write
+from agents.train_config import refuse_changed_settings
 
 __all__ = ["FOLDER", "FitState", "discard", "resume_fit", "save_round"]
 
@@ -94,8 +95,6 @@ def resume_fit(cfg: Any, policy: Any) -> FitState | None:
             :data:`agents.resume.RESUMABLE` changed.
     """
     import torch
-
-    from agents.resume import refuse_changed_settings
 
     folder = cfg.run_dir / FOLDER
     if not (cfg.resume and (folder / "progress.json").is_file()):

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import sys
 import warnings
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +26,12 @@ from agents.runstate import (
     restore_random_state,
 )
 from agents.suite import evaluate_config
-from agents.train_config import TRAIN_SEED_BASE, TrainConfig
+from agents.train_config import (
+    RESUMABLE,
+    TRAIN_SEED_BASE,
+    TrainConfig,
+    refuse_changed_settings,
+)
 
 __all__ = [
     "RESUMABLE",
@@ -37,20 +41,6 @@ __all__ = [
     "resume_checkpoint",
     "truncate_evaluations",
 ]
-
-# Settings a resumed run may change: they do not alter the training trajectory.
-RESUMABLE = {
-    "resume",
-    "total_timesteps",
-    "final_episodes",
-    "final_seed",
-    "progress_bar",
-    "tensorboard",
-    "verbose",
-    "torch_threads",
-    "out",
-    "checkpoint_every",
-}
 
 
 def check_run_dir(cfg: TrainConfig) -> None:
@@ -82,33 +72,6 @@ def check_run_dir(cfg: TrainConfig) -> None:
     except (OSError, ValueError):
         return  # torn or missing: the checkpoint decides
     refuse_changed_settings(saved, cfg, "its config.json")
-
-
-def refuse_changed_settings(
-    saved: dict[str, Any], cfg: TrainConfig, where: str
-) -> None:
-    """Refuse to resume with a setting outside :data:`RESUMABLE` changed.
-
-    Args:
-        saved: the settings the run was started with (``asdict`` of its config).
-        cfg: the settings of the resuming call.
-        where: where ``saved`` was read, for the message.
-
-    Raises:
-        ValueError: naming each changed setting, old and new value.
-    """
-    mine = asdict(cfg)
-    changed = [
-        f"{k}: {saved[k]!r} -> {mine[k]!r}"
-        for k in sorted(mine)
-        if k in saved and k not in RESUMABLE and saved[k] != mine[k]
-    ]
-    if changed:
-        raise ValueError(
-            f"--resume: {cfg.run_dir} was started with other settings "
-            f"({'; '.join(changed)}); resume with the run's settings (see {where}) or "
-            f"start a new --run-name"
-        )
 
 
 def fresh_state(cfg: TrainConfig, task: Any) -> dict[str, Any]:

@@ -10,17 +10,19 @@ runs here; :func:`agents.trainer.train` runs one.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from agents.algorithms import algo_names, split_algo
 
 __all__ = [
+    "RESUMABLE",
     "TrainConfig",
     "TRAIN_PRESETS",
     "TRAIN_SEED_BASE",
     "make_train_config",
+    "refuse_changed_settings",
 ]
 
 TRAIN_SEED_BASE = 1_000_000
@@ -357,3 +359,45 @@ def make_train_config(
     return TrainConfig(
         scenario=scenario, algo=algo, env_kwargs=env_kwargs, **(preset | overrides)
     )
+
+
+# Settings a resumed run may change: they do not alter the training trajectory.
+RESUMABLE = {
+    "resume",
+    "total_timesteps",
+    "final_episodes",
+    "final_seed",
+    "progress_bar",
+    "tensorboard",
+    "verbose",
+    "torch_threads",
+    "out",
+    "checkpoint_every",
+}
+
+
+def refuse_changed_settings(
+    saved: dict[str, Any], cfg: TrainConfig, where: str
+) -> None:
+    """Refuse to resume with a setting outside :data:`RESUMABLE` changed.
+
+    Args:
+        saved: the settings the run was started with (``asdict`` of its config).
+        cfg: the settings of the resuming call.
+        where: where ``saved`` was read, for the message.
+
+    Raises:
+        ValueError: naming each changed setting, old and new value.
+    """
+    mine = asdict(cfg)
+    changed = [
+        f"{k}: {saved[k]!r} -> {mine[k]!r}"
+        for k in sorted(mine)
+        if k in saved and k not in RESUMABLE and saved[k] != mine[k]
+    ]
+    if changed:
+        raise ValueError(
+            f"--resume: {cfg.run_dir} was started with other settings "
+            f"({'; '.join(changed)}); resume with the run's settings (see {where}) or "
+            f"start a new --run-name"
+        )
