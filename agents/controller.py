@@ -69,7 +69,7 @@ from agents.model_file import (
 )
 from agents.policy_input import PolicyInput
 from agents.policy_spec import MAX_LAYERS, MAX_WIDTH, SafePolicyModel, zip_spec
-from agents.residual import compose, make_base
+from agents.residual import RESIDUAL_FADE, check_fade, compose, fade_weight, make_base
 from agents.runstate import sha256_file
 from formation_env.policy import BatchController
 
@@ -358,10 +358,16 @@ class LearnedController(BatchController):
         check_task: refuse a model made for another task (scenario, ``dt``,
             ``u_max``, ...); ``False`` only warns.
         safe: load without unpickling (see :func:`load_model`).
+        residual_fade: [m] residual models only: within this distance of its slot,
+            and with no observed robot closer than ``1.25 d``, a robot's residual
+            fades linearly to zero, so the base settles it without the learned
+            part's bias (:func:`agents.residual.fade_weight`; 0: the full residual
+            everywhere, as in training).
 
     Raises:
         ModelLoadError: the file cannot be loaded, or the model was trained for another
             task.
+        ValueError: a negative or non-finite ``residual_fade``.
     """
 
     def __init__(
@@ -373,8 +379,10 @@ class LearnedController(BatchController):
         device: str = "cpu",
         check_task: bool = True,
         safe: bool = True,
+        residual_fade: float = RESIDUAL_FADE,
     ) -> None:
         super().__init__(env_or_task)
+        fade = check_fade(residual_fade)
         if isinstance(model, (str, os.PathLike)):
             path = str(model)
             model, metadata = load_model(model, device=device, safe=safe)
@@ -392,6 +400,7 @@ class LearnedController(BatchController):
         else:
             self._check_family(path or "(in memory)", check_task)
         self.residual_scale = float(metadata.get("residual_scale") or 0.0)
+        self.residual_fade = fade if self.residual else 0.0
         self.base = self._make_base(path or "(in memory)") if self.residual else None
         self.obstacle_slots = knn_obstacle_slots(metadata)
         self.inputs = PolicyInput(
@@ -411,6 +420,7 @@ class LearnedController(BatchController):
             "k_neighbours": self.k_neighbours,
             "obstacle_slots": self.obstacle_slots,
             "residual_scale": self.residual_scale if self.residual else None,
+            "residual_fade": self.residual_fade if self.residual else None,
             "base": metadata.get("base") if self.residual else None,
             "timesteps": metadata.get("timesteps"),
         }
@@ -523,14 +533,29 @@ class LearnedController(BatchController):
         Args:
             observations: ``(num_envs, n, obs_dim)`` as the env returns them.
         """
-        return self.act_input(*self.policy_input(observations))
+        inputs, base = self.policy_input(observations)
+        return self.act_input(inputs, base, self.fade(observations))
 
-    def act_input(self, obs: np.ndarray, base: np.ndarray | None) -> np.ndarray:
+    def fade(self, observations: np.ndarray) -> np.ndarray | None:
+        """The settle's residual weights ``(num_envs, n, 1)``, or ``None`` (none).
+
+        Args:
+            observations: ``(num_envs, n, obs_dim)`` as the env returns them.
+        """
+        return fade_weight(
+            self.layout, np.asarray(observations), self.residual_fade, self.task.d
+        )
+
+    def act_input(
+        self, obs: np.ndarray, base: np.ndarray | None, weight: np.ndarray | None = None
+    ) -> np.ndarray:
         """Deterministic actions from :meth:`policy_input`'s output.
 
         Args:
             obs: ``(num_envs, n, dim)`` policy input.
             base: ``(num_envs, n, 2)`` base actions (residual models), else ``None``.
+            weight: ``(num_envs, n, 1)`` the residual's weights (:meth:`fade`), or
+                ``None`` for full weight.
         """
         from agents.inference import compiled
 
@@ -548,5 +573,5 @@ class LearnedController(BatchController):
                 out = policy._predict(tensor, deterministic=True).cpu().numpy()
         out = np.clip(out, -1.0, 1.0).reshape(obs.shape[0], n, 2)
         if self.residual:
-            return compose(base, out, self.residual_scale)
+            return compose(base, out, self.residual_scale, weight)
         return out.astype(np.float32)

@@ -71,17 +71,25 @@ def teacher_file(source: str) -> Any:
     return None if source in available_controllers() else model_zip(source)
 
 
-def residual_target(target: np.ndarray, base: np.ndarray, scale: float) -> np.ndarray:
+def residual_target(
+    target: np.ndarray,
+    base: np.ndarray,
+    scale: float,
+    weight: np.ndarray | None = None,
+) -> np.ndarray:
     """The residual output that takes ``base`` to the teacher's action ``target``.
 
-    A residual student acts ``clip(base + scale * clip(r, -1, 1), -1, 1)``, so it
-    fits ``r = (target - base) / scale``, clipped to the residual's range ``[-1, 1]``
-    (beyond it the action cannot follow the teacher anyway).
+    A residual student acts ``clip(base + w scale * clip(r, -1, 1), -1, 1)``, so it
+    fits ``r = (target - base) / (w scale)``, clipped to the residual's range
+    ``[-1, 1]`` (beyond it the action cannot follow the teacher anyway); ``w`` is the
+    settle's weight (:func:`agents.residual.fade_weight`), and where it is 0 the
+    action does not depend on ``r``, whose label is then 0.
 
     Args:
         target: ``(..., 2)`` the teacher's normalised actions.
         base: ``(..., 2)`` the student's base actions.
         scale: the student's residual bound [``u_max``], positive.
+        weight: ``(..., 1)`` the student's residual weights, or ``None`` (1).
 
     Raises:
         ValueError: ``scale`` is not a positive finite number.
@@ -91,7 +99,14 @@ def residual_target(target: np.ndarray, base: np.ndarray, scale: float) -> np.nd
             f"scale must be a positive finite residual bound [u_max], got {scale!r}; "
             f"a residual model's is its metadata's residual_scale (e.g. 0.5)"
         )
-    residual = (np.asarray(target, np.float64) - base) / scale
+    residual = np.asarray(target, np.float64) - base
+    if weight is None:
+        residual = residual / scale
+    else:
+        bound = weight * scale
+        residual = np.divide(
+            residual, bound, out=np.zeros_like(residual), where=bound > 0.0
+        )
     return np.clip(residual, -1.0, 1.0).astype(np.float32)
 
 
@@ -129,15 +144,17 @@ class _Recorder:
         """Teacher's labels recorded; the student's (or teacher's) actions returned."""
         target = np.asarray(self.teacher.act_batch(observations), np.float32)
         inputs, base = self.student.policy_input(observations)
+        weight = self.student.fade(observations)
         if self._calls % STRIDE == 0:
             label = target
             if base is not None:  # a residual student fits its residual's output
-                label = residual_target(target, base, self.student.residual_scale)
+                scale = self.student.residual_scale
+                label = residual_target(target, base, scale, weight)
             live = ~np.asarray(self.env.done, bool)
             self.inputs.append(inputs[live].reshape(-1, inputs.shape[-1]))
             self.targets.append(label[live].reshape(-1, 2))
         self._calls += 1
-        return self.student.act_input(inputs, base) if self.acts else target
+        return self.student.act_input(inputs, base, weight) if self.acts else target
 
 
 def _collect(

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from agents.controller import LearnedController, ModelLoadError
-from agents.residual import BASE_DIM, compose
+from agents.residual import BASE_DIM, RESIDUAL_FADE, compose
 from formation_env.neighbours import knn_layout
 
 __all__ = [
@@ -231,9 +231,12 @@ class OnnxController(LearnedController):
         check_task: refuse a policy made for another task; ``False`` only warns.
         threads: onnxruntime intra-op threads (1: the benchmark parallelises over
             worker processes).
+        residual_fade: [m] the settle of residual models, as
+            :class:`~agents.controller.LearnedController`'s.
 
     Raises:
         OnnxLoadError: the file cannot be used, or was made for another task.
+        ValueError: a negative or non-finite ``residual_fade``.
     """
 
     def __init__(
@@ -243,6 +246,7 @@ class OnnxController(LearnedController):
         name: str | None = None,
         check_task: bool = True,
         threads: int = 1,
+        residual_fade: float = RESIDUAL_FADE,
     ) -> None:
         path = Path(path)
         session, metadata = read_onnx(path, threads=threads)
@@ -258,6 +262,7 @@ class OnnxController(LearnedController):
                 model,
                 metadata={key: metadata[key] for key in MODEL_KEYS},
                 check_task=check_task,
+                residual_fade=residual_fade,
             )
         except (ModelLoadError, ValueError) as error:
             message = str(error).replace("(in memory)", str(path))
@@ -287,12 +292,16 @@ class OnnxController(LearnedController):
                 f"{expected}; re-export the model with this version's formation-export"
             )
 
-    def act_input(self, obs: np.ndarray, base: np.ndarray | None) -> np.ndarray:
+    def act_input(
+        self, obs: np.ndarray, base: np.ndarray | None, weight: np.ndarray | None = None
+    ) -> np.ndarray:
         """Deterministic actions from :meth:`policy_input`'s output (onnxruntime).
 
         Args:
             obs: ``(num_envs, n, input_dim)`` policy input.
             base: ``(num_envs, n, 2)`` base actions (residual models), else ``None``.
+            weight: ``(num_envs, n, 1)`` the residual's weights (:meth:`fade`), or
+                ``None`` for full weight.
 
         Returns:
             ``(num_envs, n, 2)`` float32 actions in ``[-1, 1]``.
@@ -301,7 +310,7 @@ class OnnxController(LearnedController):
         (mean,) = self.session.run([OUTPUT_NAME], {INPUT_NAME: flat})
         out = np.clip(mean, -1.0, 1.0).reshape(obs.shape[0], self.task.n_agents, 2)
         if self.residual:
-            return compose(base, out, self.residual_scale)
+            return compose(base, out, self.residual_scale, weight)
         return out.astype(np.float32)
 
 

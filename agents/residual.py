@@ -11,6 +11,15 @@ robot's observation (a function of that observation, so information stays equal)
 Training (:class:`agents.vec_env.FormationVecEnv`) and acting
 (:class:`agents.controller.LearnedController`) both go through :func:`augment` and
 :func:`compose`, so the two cannot drift apart.
+
+**The settle** (acting only, :func:`fade_weight`): within ``residual_fade`` of its slot
+(``||phi_i|| <= residual_fade``, default :data:`RESIDUAL_FADE`), and with no observed
+robot closer than :data:`FADE_CLEARANCE` ``d``, a robot's residual fades linearly to
+zero, so the base's attraction, which has no bias at the slot, settles it. A learned
+residual keeps a bias of about 1 % of ``u_max`` there: on ``corridor`` the general
+model's balanced the field's pull 1.1-1.2 cm from the slots, above the success
+tolerance (0.05 ``d`` = 1 cm), in every shielded episode. Near another robot the
+residual keeps its full weight: there it is what makes a settled robot yield.
 """
 
 from __future__ import annotations
@@ -21,10 +30,26 @@ import numpy as np
 
 from formation_env.policy import BatchController, get_task, load_named
 
-__all__ = ["BASE_DIM", "augment", "compose", "make_base"]
+__all__ = [
+    "BASE_DIM",
+    "FADE_CLEARANCE",
+    "RESIDUAL_FADE",
+    "augment",
+    "check_fade",
+    "compose",
+    "fade_weight",
+    "make_base",
+]
 
 BASE_DIM = 2
 """Entries appended to each robot's observation: the base action ``(ax, ay)``."""
+
+RESIDUAL_FADE = 0.02
+"""[m] Default radius of the settle: the shield's ``settled`` radius too."""
+
+FADE_CLEARANCE = 1.25
+"""[d] The residual fades only while no observed robot is closer than this; the
+suite's formations keep neighbours at least ``1.5 d`` apart."""
 
 
 def make_base(
@@ -69,17 +94,61 @@ def augment(observations: np.ndarray, base_actions: np.ndarray) -> np.ndarray:
     )
 
 
-def compose(base_actions: np.ndarray, residual: np.ndarray, scale: float) -> np.ndarray:
+def check_fade(residual_fade: float) -> float:
+    """``residual_fade`` as a float [m], or a ValueError naming the value and the fix."""
+    value = float(residual_fade)
+    if not (np.isfinite(value) and value >= 0.0):
+        raise ValueError(
+            f"residual_fade must be a finite radius >= 0 [m] (0: no settle), got "
+            f"{residual_fade!r}; the default is {RESIDUAL_FADE}"
+        )
+    return value
+
+
+def fade_weight(
+    layout: Any, observations: np.ndarray, residual_fade: float, d: float
+) -> np.ndarray | None:
+    """The residual's weight per robot for the settle (see the module docstring).
+
+    Args:
+        layout: the env's :class:`~formation_env.observation.ObsLayout`.
+        observations: ``(..., n, obs_dim)`` as the env returns them.
+        residual_fade: [m] radius within which the residual fades (0: none).
+        d: [m] the task's minimum distance.
+
+    Returns:
+        ``(..., n, 1)`` float64 weights in ``[0, 1]``, or ``None`` when
+        ``residual_fade`` is 0 (full weight everywhere).
+    """
+    if residual_fade <= 0.0:
+        return None
+    phi = layout.get(observations, "formation_error").astype(np.float64)
+    error = np.sqrt(np.einsum("...k,...k->...", phi, phi))
+    free = layout.closest_other(observations) > FADE_CLEARANCE * d
+    weight = np.where(free, np.minimum(error / residual_fade, 1.0), 1.0)
+    return weight[..., None]
+
+
+def compose(
+    base_actions: np.ndarray,
+    residual: np.ndarray,
+    scale: float,
+    weight: np.ndarray | None = None,
+) -> np.ndarray:
     """Base action plus the bounded residual, clipped to the action box.
 
     Args:
         base_actions: ``(..., 2)`` normalised base actions.
         residual: ``(..., 2)`` policy outputs; clipped to ``[-1, 1]`` here too.
         scale: bound of the residual per component [u_max].
+        weight: ``(..., 1)`` the settle's weights (:func:`fade_weight`), or ``None``
+            for full weight.
 
     Returns:
         ``(..., 2)`` float32 actions in ``[-1, 1]``.
     """
     residual = np.clip(np.asarray(residual, np.float64), -1.0, 1.0)
+    if weight is not None:
+        residual = weight * residual
     out = np.asarray(base_actions, np.float64) + scale * residual
     return np.clip(out, -1.0, 1.0).astype(np.float32)

@@ -147,3 +147,26 @@ def test_the_general_residual_models_hexagon_failures_are_slow_not_stuck():
             m = episode.metrics
             assert bool(m["success"]) is solved, (seed, max_cycles, m["final_error_m"])
             assert not (m["collision"] or m["trapped"]), (seed, m)
+
+
+@pytest.mark.slow
+def test_the_general_residual_model_settles_through_the_gap_under_the_shield():
+    """shield:residual_ppo on corridor: without the settle it rests 1.1 cm off its slot.
+
+    docs/training.md ("The settle"): the residual's bias at the slot balances the
+    field's pull just above the success tolerance (0.05 d = 1 cm); faded there, the
+    field settles the team.
+    """
+    from formation_env.policy import load_controller
+    from formation_env.rollout import rollout
+
+    env = formation_env.vector_env(4, autoreset=False, scenario="corridor")
+    for fade, solved in ((0.0, False), (None, True)):
+        kwargs = {} if fade is None else {"residual_fade": fade}
+        controller = load_controller("shield:residual_ppo", env, **kwargs)
+        for episode in rollout(controller, env, seed=700_000):
+            m = episode.metrics
+            assert bool(m["success"]) is solved, (episode.seed, fade, m["final_error_m"])
+            assert bool(m["trapped"]) is not solved, (episode.seed, fade)
+            assert not (m["collision"] or m["violation"] or m["obstacle_collision"]), m
+            assert m["final_error_m"] < 0.0125, (episode.seed, fade)

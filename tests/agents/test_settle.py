@@ -1,0 +1,104 @@
+"""The residual's settle near the slot (agents.residual.fade_weight)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+import formation_env as fe  # noqa: E402
+from agents.distill import residual_target  # noqa: E402
+from agents.residual import (  # noqa: E402
+    FADE_CLEARANCE,
+    RESIDUAL_FADE,
+    check_fade,
+    compose,
+    fade_weight,
+)
+from formation_env.neighbours import knn_layout  # noqa: E402
+from formation_env.observation import ObsLayout  # noqa: E402
+
+D = 0.2
+
+
+def _full(rel: np.ndarray, phi: np.ndarray) -> tuple[ObsLayout, np.ndarray]:
+    """One robot's full observation (three robots) with the given fields."""
+    layout = ObsLayout(3)
+    obs = np.zeros((1, layout.size))
+    obs[0, layout.slices["relative_positions"]] = np.ravel(rel)
+    obs[0, layout.slices["formation_error"]] = phi
+    return layout, obs
+
+
+def test_closest_other_reads_the_full_and_the_k_nearest_observation():
+    layout, obs = _full([[0.3, 0.4], [1.0, 0.0]], [0.0, 0.0])
+    assert layout.closest_other(obs)[0] == pytest.approx(0.5)
+    knn = knn_layout(3)
+    obs = np.zeros((2, knn.size))
+    obs[:, knn.slices["neighbour_positions"]] = [0.6, 0.8, 0.1, 0.0, 0.0, 0.0]
+    obs[0, knn.slices["neighbour_valid"]] = [1, 0, 0]  # the 0.1 m slot is padding
+    assert knn.closest_other(obs)[0] == pytest.approx(1.0)
+    obs[1, knn.slices["neighbour_valid"]] = 0  # a robot alone observes nobody
+    assert knn.closest_other(obs)[1] == np.inf
+    with pytest.raises(KeyError, match="observe_others"):
+        ObsLayout(3, with_others=False).closest_other(np.zeros((1, 7)))
+
+
+@pytest.mark.parametrize(
+    ("error", "expected"), [(0.0, 0.0), (0.005, 0.25), (0.02, 1.0), (0.5, 1.0)]
+)
+def test_the_residual_fades_linearly_within_the_radius(error, expected):
+    layout, obs = _full([[0.3, 0.0], [0.0, 0.3]], [error, 0.0])
+    weight = fade_weight(layout, obs, 0.02, D)
+    assert weight.shape == (1, 1)
+    assert weight[0, 0] == pytest.approx(expected)
+
+
+def test_a_robot_near_another_keeps_its_whole_residual():
+    """Below FADE_CLEARANCE d the learned part is what makes a settled robot yield."""
+    near = 0.99 * FADE_CLEARANCE * D
+    layout, obs = _full([[near, 0.0], [0.0, 0.3]], [0.001, 0.0])
+    assert fade_weight(layout, obs, 0.02, D)[0, 0] == 1.0
+    layout, obs = _full([[1.01 * FADE_CLEARANCE * D, 0.0], [0.0, 0.3]], [0.001, 0.0])
+    assert fade_weight(layout, obs, 0.02, D)[0, 0] == pytest.approx(0.05)
+
+
+def test_no_radius_no_settle_and_bad_radii_are_refused():
+    layout, obs = _full([[0.3, 0.0], [0.0, 0.3]], [0.0, 0.0])
+    assert fade_weight(layout, obs, 0.0, D) is None
+    assert check_fade(RESIDUAL_FADE) == RESIDUAL_FADE
+    for bad in (-0.01, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="residual_fade"):
+            check_fade(bad)
+
+
+def test_compose_and_the_dagger_label_use_the_same_weight():
+    rng = np.random.default_rng(0)
+    base = rng.uniform(-0.5, 0.5, (5, 2))
+    raw = rng.uniform(-1, 1, (5, 2))
+    weight = np.array([[1.0], [0.5], [0.25], [1e-3], [0.0]])
+    acted = compose(base, raw, 0.5, weight)
+    np.testing.assert_allclose(acted, base + 0.5 * weight * raw, atol=1e-6)
+    label = residual_target(acted, base, 0.5, weight)
+    # Where the residual acts at all, the label is the output that gave the action.
+    np.testing.assert_allclose(label[:3], raw[:3], atol=1e-5)
+    assert np.all(label[4] == 0.0)  # weight 0: the action ignores r
+    np.testing.assert_allclose(compose(base, raw, 0.5, None), compose(base, raw, 0.5))
+
+
+def test_the_learned_controller_settles_by_default_and_can_be_told_not_to():
+    from formation_env.policy import load_controller
+
+    env = fe.vector_env(2, scenario="corridor")
+    obs, _ = env.reset(seed=0)
+    settled = load_controller("residual_ppo", env)
+    full = load_controller("residual_ppo", env, residual_fade=0.0)
+    assert settled.params["residual_fade"] == RESIDUAL_FADE
+    assert full.fade(obs) is None
+    # Far from the slots (an episode's start) the two act the same.
+    np.testing.assert_array_equal(settled.act_batch(obs), full.act_batch(obs))
+    with pytest.raises(ValueError, match="residual_fade"):
+        load_controller("residual_ppo", env, residual_fade=-1.0)
+    plain = load_controller("ppo", env)
+    assert plain.fade(obs) is None and plain.params["residual_fade"] is None
