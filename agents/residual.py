@@ -117,15 +117,21 @@ def fade_weight(
         d: [m] the task's minimum distance.
 
     Returns:
-        ``(..., n, 1)`` float64 weights in ``[0, 1]``, or ``None`` when
-        ``residual_fade`` is 0 (full weight everywhere).
+        ``(..., n, 1)`` float64 weights in ``[0, 1]``, or ``None`` for full weight
+        everywhere (``residual_fade`` is 0, or no robot is within it of its slot).
     """
     if residual_fade <= 0.0:
         return None
     phi = layout.get(observations, "formation_error").astype(np.float64)
     error = np.sqrt(np.einsum("...k,...k->...", phi, phi))
-    free = layout.closest_other(observations) > FADE_CLEARANCE * d
-    weight = np.where(free, np.minimum(error / residual_fade, 1.0), 1.0)
+    near = error < residual_fade
+    if not near.any():
+        return None  # most steps: no robot near its slot, nothing to fade
+    # The clearance of the robots near their slots only (a fifth of a crowd30
+    # batch-step's fade when computed for every robot).
+    weight = np.ones_like(error)
+    free = layout.closest_other(np.asarray(observations)[near]) > FADE_CLEARANCE * d
+    weight[near] = np.where(free, error[near] / residual_fade, 1.0)
     return weight[..., None]
 
 

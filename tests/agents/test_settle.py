@@ -51,8 +51,16 @@ def test_closest_other_reads_the_full_and_the_k_nearest_observation():
 def test_the_residual_fades_linearly_within_the_radius(error, expected):
     layout, obs = _full([[0.3, 0.0], [0.0, 0.3]], [error, 0.0])
     weight = fade_weight(layout, obs, 0.02, D)
-    assert weight.shape == (1, 1)
-    assert weight[0, 0] == pytest.approx(expected)
+    if expected == 1.0:
+        assert weight is None  # full weight everywhere: nothing to fade
+    else:
+        assert weight.shape == (1, 1)
+        assert weight[0, 0] == pytest.approx(expected)
+    # In a batch with a robot far from its slot, that one keeps its whole residual.
+    _, far = _full([[0.3, 0.0], [0.0, 0.3]], [0.4, 0.0])
+    both = fade_weight(layout, np.concatenate((obs, far)), 0.02, D)
+    if expected < 1.0:
+        np.testing.assert_allclose(both[:, 0], [expected, 1.0])
 
 
 def test_a_robot_near_another_keeps_its_whole_residual():
