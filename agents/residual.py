@@ -19,7 +19,8 @@ zero, so the base's attraction, which has no bias at the slot, settles it. A lea
 residual keeps a bias of about 1 % of ``u_max`` there: on ``corridor`` the general
 model's balanced the field's pull 1.1-1.2 cm from the slots, above the success
 tolerance (0.05 ``d`` = 1 cm), in every shielded episode. Near another robot the
-residual keeps its full weight: there it is what makes a settled robot yield.
+residual keeps its full weight: there it is what makes a settled robot yield. So the
+tight formations (slots ``d`` apart) are left as they were.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from formation_env.policy import BatchController, get_task, load_named
 
@@ -48,8 +50,8 @@ RESIDUAL_FADE = 0.02
 """[m] Default radius of the settle: the shield's ``settled`` radius too."""
 
 FADE_CLEARANCE = 1.25
-"""[d] The residual fades only while no observed robot is closer than this; the
-suite's formations keep neighbours at least ``1.5 d`` apart."""
+"""[d] The residual fades only while no observed robot is closer than this (between
+the tight formations' slot spacing, ``d``, and the loose ones', ``1.5 d``)."""
 
 
 def make_base(
@@ -110,6 +112,10 @@ def fade_weight(
 ) -> np.ndarray | None:
     """The residual's weight per robot for the settle (see the module docstring).
 
+    ``w_i = min(1, ||phi_i|| / residual_fade)``, and 1 where an observed robot is
+    within ``FADE_CLEARANCE d`` (``relative_positions`` of the full observation, or
+    the valid ``neighbour_positions`` of a k-nearest one).
+
     Args:
         layout: the env's :class:`~formation_env.observation.ObsLayout`.
         observations: ``(..., n, obs_dim)`` as the env returns them.
@@ -122,17 +128,63 @@ def fade_weight(
     """
     if residual_fade <= 0.0:
         return None
-    phi = layout.get(observations, "formation_error").astype(np.float64)
-    error = np.sqrt(np.einsum("...k,...k->...", phi, phi))
-    near = error < residual_fade
-    if not near.any():
-        return None  # most steps: no robot near its slot, nothing to fade
-    # The clearance of the robots near their slots only (a fifth of a crowd30
-    # batch-step's fade when computed for every robot).
-    weight = np.ones_like(error)
-    free = layout.closest_other(np.asarray(observations)[near]) > FADE_CLEARANCE * d
-    weight[near] = np.where(free, error[near] / residual_fade, 1.0)
-    return weight[..., None]
+    obs = np.asarray(observations)
+    flat = obs.reshape(-1, obs.shape[-1])
+    out = np.empty(flat.shape[0])
+    # One compiled pass: a dozen numpy calls on a batch of 16 small teams took
+    # 65 us a step, 12 % of a residual model's act_batch.
+    if not _fade_rows(
+        flat, *_fade_columns(layout), residual_fade, FADE_CLEARANCE * d, out
+    ):
+        return None
+    return out.reshape(obs.shape[:-1] + (1,))
+
+
+def _fade_columns(layout: Any) -> tuple[int, int, int, int]:
+    """Columns of ``phi_i`` and the others' positions, their count, the valid flags'."""
+    cols = layout.slices
+    if "relative_positions" in cols:
+        rel, valid = cols["relative_positions"], None
+    elif "neighbour_positions" in cols:
+        rel, valid = cols["neighbour_positions"], cols["neighbour_valid"]
+    else:
+        raise KeyError(
+            f"the observation holds no other robot's position (fields: "
+            f"{list(layout.fields)}); observe_others=True or a k-nearest hook adds one"
+        )
+    m = (rel.stop - rel.start) // 2
+    return (
+        cols["formation_error"].start,
+        rel.start,
+        m,
+        -1 if valid is None else valid.start,
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _fade_rows(obs, phi, rel, m, valid, radius, clearance, out):  # pragma: no cover
+    """:func:`fade_weight` on flat rows into ``out``; true if any weight is below 1."""
+    faded = False
+    limit = clearance * clearance
+    for r in range(obs.shape[0]):
+        ex, ey = np.float64(obs[r, phi]), np.float64(obs[r, phi + 1])
+        error = np.sqrt(ex * ex + ey * ey)
+        w = 1.0
+        if error < radius:
+            w = error / radius
+            for j in range(m):
+                if valid >= 0 and not obs[r, valid + j] > 0:
+                    continue  # a padding slot of a k-nearest observation
+                x, y = (
+                    np.float64(obs[r, rel + 2 * j]),
+                    np.float64(obs[r, rel + 2 * j + 1]),
+                )
+                if x * x + y * y <= limit:
+                    w = 1.0  # a robot within the clearance: the residual stays
+                    break
+        out[r] = w
+        faded |= w < 1.0
+    return faded
 
 
 def compose(

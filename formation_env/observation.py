@@ -127,36 +127,6 @@ class ObsLayout:
             for name, s in self.slices.items()
         ]
 
-    def closest_other(self, observation: np.ndarray) -> np.ndarray:
-        """[m] Distance from each robot to the nearest robot it observes.
-
-        Reads ``relative_positions`` (the full observation) or, on a k-nearest
-        observation (:mod:`formation_env.neighbours`), ``neighbour_positions`` where
-        ``neighbour_valid`` is set.
-
-        Args:
-            observation: ``(..., obs_dim)`` observations.
-
-        Returns:
-            ``(...,)`` float64; ``inf`` for a robot that observes no other robot.
-
-        Raises:
-            KeyError: the layout has neither field.
-        """
-        if "relative_positions" in self.fields:
-            rel = self.get(observation, "relative_positions").astype(np.float64)
-            valid = np.ones(rel.shape[:-1], bool)
-        elif "neighbour_positions" in self.fields:
-            rel = self.get(observation, "neighbour_positions").astype(np.float64)
-            valid = self.get(observation, "neighbour_valid") > 0
-        else:
-            raise KeyError(
-                f"the observation holds no other robot's position (fields: "
-                f"{list(self.fields)}); observe_others=True or a k-nearest hook adds one"
-            )
-        distance = np.sqrt(np.einsum("...k,...k->...", rel, rel))
-        return np.min(np.where(valid, distance, np.inf), axis=-1, initial=np.inf)
-
     def others(self) -> np.ndarray:
         """``(n, n-1)`` index of the robot in each slot: ``others()[i, k] = (i+k+1) % n``."""
         n = self.n_agents

@@ -31,18 +31,23 @@ def _full(rel: np.ndarray, phi: np.ndarray) -> tuple[ObsLayout, np.ndarray]:
     return layout, obs
 
 
-def test_closest_other_reads_the_full_and_the_k_nearest_observation():
-    layout, obs = _full([[0.3, 0.4], [1.0, 0.0]], [0.0, 0.0])
-    assert layout.closest_other(obs)[0] == pytest.approx(0.5)
+def test_the_clearance_reads_the_full_and_the_k_nearest_observation():
+    """A robot within FADE_CLEARANCE d keeps the whole residual; padding is no robot."""
+    inside, outside = 0.99 * FADE_CLEARANCE * D, 1.01 * FADE_CLEARANCE * D
+    layout, obs = _full([[inside, 0.0], [1.0, 0.0]], [0.001, 0.0])
+    assert fade_weight(layout, obs, 0.02, D) is None
+    layout, obs = _full([[outside, 0.0], [1.0, 0.0]], [0.001, 0.0])
+    assert fade_weight(layout, obs, 0.02, D)[0, 0] == pytest.approx(0.05)
     knn = knn_layout(3)
-    obs = np.zeros((2, knn.size))
-    obs[:, knn.slices["neighbour_positions"]] = [0.6, 0.8, 0.1, 0.0, 0.0, 0.0]
-    obs[0, knn.slices["neighbour_valid"]] = [1, 0, 0]  # the 0.1 m slot is padding
-    assert knn.closest_other(obs)[0] == pytest.approx(1.0)
-    obs[1, knn.slices["neighbour_valid"]] = 0  # a robot alone observes nobody
-    assert knn.closest_other(obs)[1] == np.inf
+    obs = np.zeros((3, knn.size), np.float32)
+    obs[:, knn.slices["formation_error"]] = [0.001, 0.0]
+    obs[:, knn.slices["neighbour_positions"]] = [outside, 0.0, inside, 0, 0, 0]
+    obs[0, knn.slices["neighbour_valid"]] = [1, 0, 0]  # the near slot is padding
+    obs[1, knn.slices["neighbour_valid"]] = [1, 1, 0]  # a real robot within
+    obs[2, knn.slices["neighbour_valid"]] = 0  # a robot alone observes nobody
+    np.testing.assert_allclose(fade_weight(knn, obs, 0.02, D)[:, 0], [0.05, 1, 0.05])
     with pytest.raises(KeyError, match="observe_others"):
-        ObsLayout(3, with_others=False).closest_other(np.zeros((1, 7)))
+        fade_weight(ObsLayout(3, with_others=False), np.zeros((1, 7)), 0.02, D)
 
 
 @pytest.mark.parametrize(
@@ -61,15 +66,6 @@ def test_the_residual_fades_linearly_within_the_radius(error, expected):
     both = fade_weight(layout, np.concatenate((obs, far)), 0.02, D)
     if expected < 1.0:
         np.testing.assert_allclose(both[:, 0], [expected, 1.0])
-
-
-def test_a_robot_near_another_keeps_its_whole_residual():
-    """Below FADE_CLEARANCE d the learned part is what makes a settled robot yield."""
-    near = 0.99 * FADE_CLEARANCE * D
-    layout, obs = _full([[near, 0.0], [0.0, 0.3]], [0.001, 0.0])
-    assert fade_weight(layout, obs, 0.02, D)[0, 0] == 1.0
-    layout, obs = _full([[1.01 * FADE_CLEARANCE * D, 0.0], [0.0, 0.3]], [0.001, 0.0])
-    assert fade_weight(layout, obs, 0.02, D)[0, 0] == pytest.approx(0.05)
 
 
 def test_no_radius_no_settle_and_bad_radii_are_refused():
