@@ -78,7 +78,9 @@ def fresh_state(cfg: TrainConfig, task: Any) -> dict[str, Any]:
     """The bookkeeping of a new run, with the ``vector_field`` validation baseline."""
     from agents.residual import make_base
 
-    baseline = evaluate_config(cfg, make_base, cfg.eval_episodes, cfg.eval_seed)
+    baseline = evaluate_config(
+        cfg, cfg.base_factory() or make_base, cfg.eval_episodes, cfg.eval_seed
+    )
     return {
         "timesteps": 0,
         "next_eval": cfg.eval_every,

@@ -171,13 +171,13 @@ def training_env(cfg: Any) -> tuple[Any, Any]:
     Returns:
         ``(env, base)``.
     """
-    from agents.residual import make_base
     from agents.vec_env import FormationVecEnv
 
+    factory = cfg.base_factory()
     if cfg.scenario == MIX:
-        env = make_env(cfg, make_base if cfg.residual else None)
+        env = make_env(cfg, factory)
         return env, env.parts[0].base
-    base = make_base(scenario_task(cfg.scenario)) if cfg.residual else None
+    base = factory(scenario_task(cfg.scenario)) if factory else None
     env = FormationVecEnv(
         cfg.num_teams,
         base=base,

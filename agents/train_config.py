@@ -105,6 +105,10 @@ class TrainConfig:
     """Initial log standard deviation of the Gaussian policy [log of action units]."""
     residual_scale: float = 0.5
     """residual_ppo only: bound of the learned residual per component [u_max]."""
+    base_params: dict = field(default_factory=dict)
+    """residual_ppo only: parameters of the ``vector_field`` base (JSON), e.g.
+    ``{"epsilon": 4.0}`` [units of ``VectorFieldParams``]; empty: Exp. 2's gains. The
+    model's metadata keeps every parameter of its base."""
     eval_every: int = 250_000
     """Evaluate every this many robot-steps (0: only at the end)."""
     eval_episodes: int = 100
@@ -154,6 +158,7 @@ class TrainConfig:
             )
         if "scenario" in self.env_kwargs:
             raise ValueError("give the scenario as scenario=..., not inside env_kwargs")
+        self._check_base_params()
         self._check_mix()
         if self.seed < 0 or self.eval_seed + self.eval_episodes > TRAIN_SEED_BASE:
             raise ValueError(
@@ -161,6 +166,30 @@ class TrainConfig:
                 f"training seeds start there), got seed={self.seed}, "
                 f"eval_seed={self.eval_seed}"
             )
+
+    def _check_base_params(self) -> None:
+        """Base parameters are a residual run's, declared by ``vector_field``."""
+        from formation_env.policy import check_params
+
+        if not isinstance(self.base_params, dict):
+            raise ValueError(
+                f"base_params must be a dict (JSON object), got {self.base_params!r}"
+            )
+        if self.base_params and not self.residual:
+            raise ValueError(
+                f"base_params applies to residual_ppo only (algo={self.algo!r} has no "
+                f"base); drop --base-params or use --algo residual_ppo"
+            )
+        check_params("vector_field", self.base_params)
+
+    def base_factory(self) -> Any:
+        """``f(task) -> base controller`` of a residual run (``None`` otherwise)."""
+        if not self.residual:
+            return None
+        from agents.residual import make_base
+
+        params = dict(self.base_params)
+        return lambda task: make_base(task, **params)
 
     def _check_mix(self) -> None:
         """A ``mix`` run names its scenarios and uses the k-nearest input."""

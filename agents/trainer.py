@@ -194,7 +194,8 @@ def _finish(
         cfg.final_episodes,
         cfg.final_seed,
     )
-    vf_final = evaluate_config(cfg, make_base, cfg.final_episodes, cfg.final_seed)
+    base = cfg.base_factory() or make_base
+    vf_final = evaluate_config(cfg, base, cfg.final_episodes, cfg.final_seed)
     meta = dict(LearnedController(task, path).metadata)
     steps = int(boundary.num_timesteps)
     meta.update(

@@ -230,6 +230,30 @@ def test_residual_training_runs(tmp_path):
         ppo(formation_env.vector_env(1, scenario="triangle"), model=result.model_path)
 
 
+def test_a_residual_run_trains_over_the_base_it_is_given(tmp_path):
+    """--base-params reaches the training env, the evaluations and the model file."""
+    pytest.importorskip("baselines.presets")
+    result = train(
+        tiny_config(
+            tmp_path,
+            scenario="triangle",
+            algo="residual_ppo",
+            total_timesteps=256,
+            base_params={"epsilon": 4.0},
+        )
+    )
+    assert result.metadata["base_params"]["epsilon"] == 4.0
+    assert result.metadata["train_config"]["base_params"] == {"epsilon": 4.0}
+    controller = residual_ppo(
+        formation_env.vector_env(1, scenario="triangle"), model=result.model_path
+    )
+    assert controller.base.law_params.epsilon == 4.0
+    with pytest.raises(ValueError, match="declares no parameter"):
+        tiny_config(tmp_path, algo="residual_ppo", base_params={"epsilonn": 4.0})
+    with pytest.raises(ValueError, match="residual_ppo only"):
+        tiny_config(tmp_path, base_params={"epsilon": 4.0})
+
+
 def test_resume_continues_from_the_checkpoint(tmp_path):
     first = train(tiny_config(tmp_path, total_timesteps=256))
     assert first.model.num_timesteps == 256

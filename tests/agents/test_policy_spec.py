@@ -116,6 +116,8 @@ def test_a_shipped_general_model_is_its_curriculums_last_stage(name):
 
     from agents.curriculum import stage_configs
 
+    from agents.train_config import TrainConfig
+
     last = dataclasses.asdict(stage_configs(name)[-1])
     meta = json.loads((PRETRAINED / f"{name}.json").read_text())
     assert meta["curriculum"] == name
@@ -123,4 +125,9 @@ def test_a_shipped_general_model_is_its_curriculums_last_stage(name):
     assert last.pop("distill_from").endswith("model.zip")
     assert shipped.pop("distill_from") == meta["distill"]["teacher"]
     assert len(meta["distill"]["teacher_sha256"]) == 64
+    # A setting added after the model was made is not in its record: the curriculum
+    # must keep that setting's default, which is what the model was made with.
+    defaults = dataclasses.asdict(TrainConfig())
+    for key in sorted(set(last) - set(shipped)):
+        assert last.pop(key) == defaults[key], key
     assert last == shipped
