@@ -115,7 +115,6 @@ def test_a_shipped_general_model_is_its_curriculums_last_stage(name):
     import dataclasses
 
     from agents.curriculum import stage_configs
-
     from agents.train_config import TrainConfig
 
     last = dataclasses.asdict(stage_configs(name)[-1])
