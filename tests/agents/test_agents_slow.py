@@ -130,7 +130,7 @@ def test_the_shipped_corridor_model_passes_the_gap_safely_under_the_shield():
 
 @pytest.mark.slow
 def test_the_general_residual_models_hexagon_failures_are_slow_not_stuck():
-    """The fresh hexagon seeds it fails in 20 s: still moving at the end, done in 40 s.
+    """The general model's failing fresh hexagon seeds: still moving at 20 s, done in 40 s.
 
     docs/training.md ("hexagon and crowd10: what the time limit hides").
     """
@@ -141,7 +141,7 @@ def test_the_general_residual_models_hexagon_failures_are_slow_not_stuck():
     for max_cycles, solved in ((None, False), (4000, True)):
         kwargs = {} if max_cycles is None else {"max_cycles": max_cycles}
         env = formation_env.vector_env(1, autoreset=False, scenario="hexagon", **kwargs)
-        controller = load_controller("residual_ppo", env)
+        controller = load_controller("residual_ppo", env, model="mix_residual_ppo")
         for seed in failing:
             (episode,) = rollout(controller, env, seed=seed)
             m = episode.metrics
@@ -170,3 +170,22 @@ def test_the_general_residual_model_settles_through_the_gap_under_the_shield():
             assert bool(m["trapped"]) is not solved, (episode.seed, fade)
             assert not (m["collision"] or m["violation"] or m["obstacle_collision"]), m
             assert m["final_error_m"] < 0.0125, (episode.seed, fade)
+
+
+@pytest.mark.slow
+def test_the_hexagon_model_solves_seeds_the_general_model_fails():
+    """hexagon_residual_ppo in 20 s where mix_residual_ppo runs out of time.
+
+    docs/training.md ("hexagon: the general model over a base that orbits less").
+    """
+    from formation_env.policy import load_controller
+    from formation_env.rollout import rollout
+
+    env = formation_env.vector_env(1, autoreset=False, scenario="hexagon")
+    controller = load_controller("residual_ppo", env)
+    assert controller.params["model"].endswith("hexagon_residual_ppo.zip")
+    for seed in (700_003, 700_010, 700_019, 700_034):
+        (episode,) = rollout(controller, env, seed=seed)
+        m = episode.metrics
+        assert m["success"], (seed, m["final_error_m"])
+        assert not (m["collision"] or m["violation"]), (seed, m["min_distance_ratio"])
