@@ -426,6 +426,7 @@ SHIPPED = [
     ("triangle", "ppo"),
     ("triangle", "residual_ppo"),
     ("corridor", "ppo"),
+    ("hexagon", "residual_ppo"),
 ]
 
 
@@ -438,7 +439,10 @@ def test_shipped_models_load_and_act_deterministically(scenario, algo):
     factory = {"ppo": ppo, "residual_ppo": residual_ppo}[algo]
     env = formation_env.parallel_env(scenario=scenario)
     controller = factory(env)
-    assert controller.name == algo and controller.metadata["scenario"] == scenario
+    meta = controller.metadata
+    assert controller.name == algo
+    # A scenario's own k-nearest model is a mix run over that scenario alone.
+    assert meta["scenario"] == scenario or meta["scenarios"] == [scenario], meta
     obs, _ = env.reset(seed=0)
     first = controller.act(obs)
     assert set(first) == set(env.agents)
