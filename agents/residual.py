@@ -98,8 +98,11 @@ def augment(observations: np.ndarray, base_actions: np.ndarray) -> np.ndarray:
 
 def check_fade(residual_fade: float) -> float:
     """``residual_fade`` as a float [m], or a ValueError naming the value and the fix."""
-    value = float(residual_fade)
-    if not (np.isfinite(value) and value >= 0.0):
+    try:
+        value = float(residual_fade)
+    except (TypeError, ValueError):
+        value = float("nan")  # refused below, with the value as given
+    if isinstance(residual_fade, bool) or not (np.isfinite(value) and value >= 0.0):
         raise ValueError(
             f"residual_fade must be a finite radius >= 0 [m] (0: no settle), got "
             f"{residual_fade!r}; the default is {RESIDUAL_FADE}"

@@ -72,7 +72,7 @@ def test_no_radius_no_settle_and_bad_radii_are_refused():
     layout, obs = _full([[0.3, 0.0], [0.0, 0.3]], [0.0, 0.0])
     assert fade_weight(layout, obs, 0.0, D) is None
     assert check_fade(RESIDUAL_FADE) == RESIDUAL_FADE
-    for bad in (-0.01, float("nan"), float("inf")):
+    for bad in (-0.01, float("nan"), float("inf"), "2 cm", None, True):
         with pytest.raises(ValueError, match="residual_fade"):
             check_fade(bad)
 
