@@ -180,7 +180,8 @@ class TrainConfig:
                 f"base_params applies to residual_ppo only (algo={self.algo!r} has no "
                 f"base); drop --base-params or use --algo residual_ppo"
             )
-        check_params("vector_field", self.base_params)
+        if self.base_params:
+            check_params("vector_field", self.base_params)
 
     def base_factory(self) -> Any:
         """``f(task) -> base controller`` of a residual run (``None`` otherwise)."""
