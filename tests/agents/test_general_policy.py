@@ -92,10 +92,10 @@ def test_a_registered_scenario_and_crowd64_get_the_general_model(monkeypatch):
 
 def test_a_scenarios_own_model_wins_over_the_general_one():
     assert pretrained_path("triangle", "residual_ppo").stem == "triangle_residual_ppo"
-    # hexagon's own is a k-nearest model over a base with epsilon = 4 (its metadata).
+    # hexagon's own is a k-nearest model over a base with epsilon = 4.5 (its metadata).
     assert pretrained_path("hexagon", "residual_ppo").stem == "hexagon_residual_ppo"
     hexagon = residual_ppo(formation_env.vector_env(1, scenario="hexagon"))
-    assert hexagon.k_neighbours == 6 and hexagon.base.law_params.epsilon == 4.0
+    assert hexagon.k_neighbours == 6 and hexagon.base.law_params.epsilon == 4.5
     assert pretrained_path("pair", "ppo").stem == "pair_ppo"
     # No own model for square: the general one, which was trained on it too.
     assert pretrained_path("square", "residual_ppo").stem == "mix_residual_ppo"
