@@ -13,14 +13,16 @@ Training (:class:`agents.vec_env.FormationVecEnv`) and acting
 :func:`compose`, so the two cannot drift apart.
 
 **The settle** (acting only, :func:`fade_weight`): within ``residual_fade`` of its slot
-(``||phi_i|| <= residual_fade``, default :data:`RESIDUAL_FADE`), and with no observed
-robot closer than :data:`FADE_CLEARANCE` ``d``, a robot's residual fades linearly to
-zero, so the base's attraction, which has no bias at the slot, settles it. A learned
-residual keeps a bias of about 1 % of ``u_max`` there: on ``corridor`` the general
-model's balanced the field's pull 1.1-1.2 cm from the slots, above the success
-tolerance (0.05 ``d`` = 1 cm), in every shielded episode. Near another robot the
-residual keeps its full weight: there it is what makes a settled robot yield. So the
-tight formations (slots ``d`` apart) are left as they were.
+(default :data:`RESIDUAL_FADE`) a robot's residual fades linearly to zero, so the base's
+attraction, which has no bias at the slot, settles it. A learned residual keeps a bias
+of about 1 % of ``u_max`` there: on ``corridor`` the general model's balanced the
+field's pull 1.1-1.2 cm from the slots, above the success tolerance (0.05 ``d`` = 1 cm),
+in every shielded episode. Near another robot (closer than :data:`FADE_CLEARANCE`
+``d``) the residual keeps its full weight, since there it is what makes a settled robot
+yield, unless every observed robot is in place (within ``2 residual_fade`` of
+``c_ij``): the team is formed, as a tight formation's is at its end. A robot is then
+measured by its worst edge, not by ``||phi_i||``, which sums over the edges (2-3 cm
+in a formed hexagon whose edges are 1 cm off).
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ RESIDUAL_FADE = 0.02
 """[m] Default radius of the settle: the shield's ``settled`` radius too."""
 
 FADE_CLEARANCE = 1.25
-"""[d] The residual fades only while no observed robot is closer than this (between
+"""[d] A robot this close keeps the residual whole unless the team is formed (between
 the tight formations' slot spacing, ``d``, and the loose ones', ``1.5 d``)."""
 
 
@@ -115,9 +117,14 @@ def fade_weight(
 ) -> np.ndarray | None:
     """The residual's weight per robot for the settle (see the module docstring).
 
-    ``w_i = min(1, ||phi_i|| / residual_fade)``, and 1 where an observed robot is
-    within ``FADE_CLEARANCE d`` (``relative_positions`` of the full observation, or
-    the valid ``neighbour_positions`` of a k-nearest one).
+    ``w_i = min(1, ||phi_i|| / residual_fade)`` while no observed robot is within
+    ``FADE_CLEARANCE d`` (``relative_positions`` of the full observation, or the
+    valid ``neighbour_positions`` of a k-nearest one). With one within, ``w_i = 1``
+    unless every observed robot is in place (within ``2 residual_fade`` of ``c_ij``;
+    a k-nearest observation knows ``c_ij`` of graph neighbours only, so a close other
+    robot is out of place): then ``e_i / residual_fade``, where ``e_i`` is the larger
+    of the worst observed edge and what of ``phi_i`` the observed edges leave (a goal
+    slot, unobserved neighbours).
 
     Args:
         layout: the env's :class:`~formation_env.observation.ObsLayout`.
@@ -143,48 +150,72 @@ def fade_weight(
     return out.reshape(obs.shape[:-1] + (1,))
 
 
-def _fade_columns(layout: Any) -> tuple[int, int, int, int]:
-    """Columns of ``phi_i`` and the others' positions, their count, the valid flags'."""
+def _fade_columns(layout: Any) -> tuple[int, ...]:
+    """Columns of the fields :func:`_fade_rows` reads, and the others' count.
+
+    ``phi_i``, the others' positions and desired positions, their count, the graph
+    flags' and the valid flags' (-1: none in this layout), and whether ``c_ij`` is
+    known for every other robot.
+    """
     cols = layout.slices
     if "relative_positions" in cols:
-        rel, valid = cols["relative_positions"], None
+        # The full observation holds c_ij for every other robot.
+        rel, desired = cols["relative_positions"], cols["desired_relative_positions"]
+        graph, valid, known = cols["neighbour_mask"], None, True
     elif "neighbour_positions" in cols:
-        rel, valid = cols["neighbour_positions"], cols["neighbour_valid"]
+        # The k-nearest one holds c_ij for graph neighbours only.
+        rel, desired = cols["neighbour_positions"], cols["neighbour_desired"]
+        graph, valid, known = cols["neighbour_is_graph"], cols["neighbour_valid"], False
     else:
         raise KeyError(
             f"the observation holds no other robot's position (fields: "
             f"{list(layout.fields)}); observe_others=True or a k-nearest hook adds one"
         )
-    m = (rel.stop - rel.start) // 2
     return (
         cols["formation_error"].start,
         rel.start,
-        m,
+        desired.start,
+        (rel.stop - rel.start) // 2,
+        graph.start,
         -1 if valid is None else valid.start,
+        known,
     )
 
 
 @njit(cache=True, error_model="numpy")
-def _fade_rows(obs, phi, rel, m, valid, radius, clearance, out):  # pragma: no cover
+def _fade_rows(
+    obs, phi, rel, desired, m, graph, valid, known, radius, clearance, out
+):  # pragma: no cover
     """:func:`fade_weight` on flat rows into ``out``; true if any weight is below 1."""
     faded = False
     limit = clearance * clearance
+    tol = 4.0 * radius * radius  # in place: both robots within the radius of c_ij
     for r in range(obs.shape[0]):
-        ex, ey = np.float64(obs[r, phi]), np.float64(obs[r, phi + 1])
-        error = np.sqrt(ex * ex + ey * ey)
-        w = 1.0
-        if error < radius:
-            w = error / radius
-            for j in range(m):
-                if valid >= 0 and not obs[r, valid + j] > 0:
-                    continue  # a padding slot of a k-nearest observation
-                x, y = (
-                    np.float64(obs[r, rel + 2 * j]),
-                    np.float64(obs[r, rel + 2 * j + 1]),
-                )
-                if x * x + y * y <= limit:
-                    w = 1.0  # a robot within the clearance: the residual stays
-                    break
+        px, py = np.float64(obs[r, phi]), np.float64(obs[r, phi + 1])
+        error = np.sqrt(px * px + py * py)
+        near, formed, pair = False, True, 0.0
+        for j in range(m):
+            if valid >= 0 and not obs[r, valid + j] > 0:
+                continue  # a padding slot of a k-nearest observation
+            x = np.float64(obs[r, rel + 2 * j])
+            y = np.float64(obs[r, rel + 2 * j + 1])
+            close = x * x + y * y <= limit
+            near |= close
+            edge = obs[r, graph + j] > 0
+            if known or edge:
+                ex = x - np.float64(obs[r, desired + 2 * j])
+                ey = y - np.float64(obs[r, desired + 2 * j + 1])
+                formed &= ex * ex + ey * ey <= tol
+                if edge:
+                    pair = max(pair, ex * ex + ey * ey)
+                    px, py = px - ex, py - ey  # what is left: the goal, the unseen
+            else:
+                formed &= not close  # c_ij unknown: a close robot is out of place
+        # Alone, phi_i measures the slot; in a formed team, the worst edge does (phi_i
+        # sums over the edges, so it grows with the degree).
+        if near:
+            error = max(np.sqrt(pair), np.sqrt(px * px + py * py)) if formed else radius
+        w = min(1.0, error / radius)
         out[r] = w
         faded |= w < 1.0
     return faded

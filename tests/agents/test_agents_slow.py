@@ -189,3 +189,26 @@ def test_the_hexagon_model_solves_seeds_the_general_model_fails():
         m = episode.metrics
         assert m["success"], (seed, m["final_error_m"])
         assert not (m["collision"] or m["violation"]), (seed, m["min_distance_ratio"])
+
+
+@pytest.mark.slow
+def test_the_hexagon_model_settles_in_the_formed_team():
+    """hexagon_residual_ppo: without the settle it rests just above 1 cm off.
+
+    docs/training.md ("The settle"): in a formed tight team the settle measures each
+    robot by its worst edge, since ``phi_i`` sums over the edges and stays above the
+    radius there.
+    """
+    from formation_env.policy import load_controller
+    from formation_env.rollout import rollout
+
+    env = formation_env.vector_env(1, autoreset=False, scenario="hexagon")
+    for fade, solved in ((0.0, False), (None, True)):
+        kwargs = {} if fade is None else {"residual_fade": fade}
+        controller = load_controller("residual_ppo", env, **kwargs)
+        for seed in (700_025, 700_037):
+            (episode,) = rollout(controller, env, seed=seed)
+            m = episode.metrics
+            assert bool(m["success"]) is solved, (seed, fade, m["final_error_m"])
+            assert m["final_error_m"] < 0.0105, (seed, fade)
+            assert not (m["collision"] or m["violation"]), (seed, m)

@@ -50,6 +50,47 @@ def test_the_clearance_reads_the_full_and_the_k_nearest_observation():
         fade_weight(ObsLayout(3, with_others=False), np.zeros((1, 7)), 0.02, D)
 
 
+def _formed(errors: np.ndarray, goal: float = 0.0) -> tuple[ObsLayout, np.ndarray]:
+    """One robot of four with all three others close, at ``c_ij`` plus ``errors``."""
+    layout = ObsLayout(4)
+    desired = np.array([[D, 0.0], [0.5 * D, 0.87 * D], [-0.5 * D, 0.87 * D]])
+    errors = np.asarray(errors, np.float64)
+    obs = np.zeros((1, layout.size))
+    obs[0, layout.slices["relative_positions"]] = np.ravel(desired + errors)
+    obs[0, layout.slices["desired_relative_positions"]] = np.ravel(desired)
+    obs[0, layout.slices["neighbour_mask"]] = 1.0
+    obs[0, layout.slices["formation_error"]] = errors.sum(axis=0) + [goal, 0.0]
+    return layout, obs
+
+
+def test_a_formed_tight_team_settles_by_its_worst_edge():
+    """phi_i sums the edges (0.024 m here, above the radius); the worst edge is 8 mm."""
+    layout, obs = _formed([[0.008, 0.0], [0.008, 0.0], [0.008, 0.0]])
+    assert fade_weight(layout, obs, 0.02, D)[0, 0] == pytest.approx(0.4)
+    # A goal term in phi_i (what the edges do not explain) counts as well.
+    layout, obs = _formed([[0.008, 0.0], [0.0, 0.0], [0.0, 0.0]], goal=0.012)
+    assert fade_weight(layout, obs, 0.02, D)[0, 0] == pytest.approx(0.6)
+    # One close robot out of place (more than twice the radius off c_ij): no settle.
+    layout, obs = _formed([[0.008, 0.0], [0.0, 0.05], [0.0, 0.0]])
+    assert fade_weight(layout, obs, 0.02, D) is None
+
+
+def test_the_k_nearest_settle_needs_close_robots_to_be_graph_neighbours():
+    """c_ij is known for graph neighbours only: a close other robot keeps the residual."""
+    knn = knn_layout(3)
+    obs = np.zeros((2, knn.size))
+    obs[:, knn.slices["neighbour_positions"]] = [D + 0.005, 0, 0, 3 * D, 0, 0]
+    obs[:, knn.slices["neighbour_desired"]] = [D, 0, 0, 0, 0, 0]
+    obs[:, knn.slices["neighbour_valid"]] = [1, 1, 0]  # the third slot is padding
+    obs[:, knn.slices["neighbour_is_graph"]] = [1, 0, 0]
+    obs[:, knn.slices["formation_error"]] = [0.03, 0.0]  # 5 mm edge, 25 mm goal term
+    # Row 0: the other robot is far (no edge, no matter); row 1: close, not an edge.
+    obs[1, knn.slices["neighbour_positions"]] = [D + 0.005, 0, 0, D, 0, 0]
+    assert fade_weight(knn, obs, 0.02, D) is None  # goal term 25 mm > radius
+    obs[:, knn.slices["formation_error"]] = [0.015, 0.0]  # goal term 10 mm
+    np.testing.assert_allclose(fade_weight(knn, obs, 0.02, D)[:, 0], [0.5, 1.0])
+
+
 @pytest.mark.parametrize(
     ("error", "expected"), [(0.0, 0.0), (0.005, 0.25), (0.02, 1.0), (0.5, 1.0)]
 )
