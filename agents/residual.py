@@ -19,10 +19,9 @@ of about 1 % of ``u_max`` there: on ``corridor`` the general model's balanced th
 field's pull 1.1-1.2 cm from the slots, above the success tolerance (0.05 ``d`` = 1 cm),
 in every shielded episode. Near another robot (closer than :data:`FADE_CLEARANCE`
 ``d``) the residual keeps its full weight, since there it is what makes a settled robot
-yield, unless every observed robot is in place (within ``2 residual_fade`` of
-``c_ij``): the team is formed, as a tight formation's is at its end. A robot is then
-measured by its worst edge, not by ``||phi_i||``, which sums over the edges (2-3 cm
-in a formed hexagon whose edges are 1 cm off).
+yield, unless the team is formed (every observed robot in place; the robot is then
+measured by its worst edge: :mod:`baselines.settle`), as a tight formation's is at its
+end.
 """
 
 from __future__ import annotations
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from baselines.settle import slot_columns, slot_error
 from formation_env.policy import BatchController, get_task, load_named
 
 __all__ = [
@@ -144,42 +144,10 @@ def fade_weight(
     # One compiled pass: a dozen numpy calls on a batch of 16 small teams took
     # 65 us a step, 12 % of a residual model's act_batch.
     if not _fade_rows(
-        flat, *_fade_columns(layout), residual_fade, FADE_CLEARANCE * d, out
+        flat, *slot_columns(layout), residual_fade, FADE_CLEARANCE * d, out
     ):
         return None
     return out.reshape(obs.shape[:-1] + (1,))
-
-
-def _fade_columns(layout: Any) -> tuple[int, ...]:
-    """Columns of the fields :func:`_fade_rows` reads, and the others' count.
-
-    ``phi_i``, the others' positions and desired positions, their count, the graph
-    flags' and the valid flags' (-1: none in this layout), and whether ``c_ij`` is
-    known for every other robot.
-    """
-    cols = layout.slices
-    if "relative_positions" in cols:
-        # The full observation holds c_ij for every other robot.
-        rel, desired = cols["relative_positions"], cols["desired_relative_positions"]
-        graph, valid, known = cols["neighbour_mask"], None, True
-    elif "neighbour_positions" in cols:
-        # The k-nearest one holds c_ij for graph neighbours only.
-        rel, desired = cols["neighbour_positions"], cols["neighbour_desired"]
-        graph, valid, known = cols["neighbour_is_graph"], cols["neighbour_valid"], False
-    else:
-        raise KeyError(
-            f"the observation holds no other robot's position (fields: "
-            f"{list(layout.fields)}); observe_others=True or a k-nearest hook adds one"
-        )
-    return (
-        cols["formation_error"].start,
-        rel.start,
-        desired.start,
-        (rel.stop - rel.start) // 2,
-        graph.start,
-        -1 if valid is None else valid.start,
-        known,
-    )
 
 
 @njit(cache=True, error_model="numpy")
@@ -188,34 +156,12 @@ def _fade_rows(
 ):  # pragma: no cover
     """:func:`fade_weight` on flat rows into ``out``; true if any weight is below 1."""
     faded = False
-    limit = clearance * clearance
-    tol = 4.0 * radius * radius  # in place: both robots within the radius of c_ij
     for r in range(obs.shape[0]):
-        px, py = np.float64(obs[r, phi]), np.float64(obs[r, phi + 1])
-        error = np.sqrt(px * px + py * py)
-        near, formed, pair = False, True, 0.0
-        for j in range(m):
-            if valid >= 0 and not obs[r, valid + j] > 0:
-                continue  # a padding slot of a k-nearest observation
-            x = np.float64(obs[r, rel + 2 * j])
-            y = np.float64(obs[r, rel + 2 * j + 1])
-            close = x * x + y * y <= limit
-            near |= close
-            edge = obs[r, graph + j] > 0
-            if known or edge:
-                ex = x - np.float64(obs[r, desired + 2 * j])
-                ey = y - np.float64(obs[r, desired + 2 * j + 1])
-                formed &= ex * ex + ey * ey <= tol
-                if edge:
-                    pair = max(pair, ex * ex + ey * ey)
-                    px, py = px - ex, py - ey  # what is left: the goal, the unseen
-            else:
-                formed &= not close  # c_ij unknown: a close robot is out of place
-        # Alone, phi_i measures the slot; in a formed team, the worst edge does (phi_i
-        # sums over the edges, so it grows with the degree).
-        if near:
-            error = max(np.sqrt(pair), np.sqrt(px * px + py * py)) if formed else radius
-        w = min(1.0, error / radius)
+        norm, worst, near = slot_error(
+            obs, r, phi, rel, desired, m, graph, valid, known, radius, clearance
+        )
+        # Near another robot only a formed team settles (worst is inf otherwise).
+        w = min(1.0, (worst if near > 0.0 else norm) / radius)
         out[r] = w
         faded |= w < 1.0
     return faded

@@ -20,8 +20,8 @@ counter-clockwise tangents of the active barriers, and is filtered again. Like t
 paper's unstable focus (the jump ``epsilon`` of Prop. 2 makes robots slide around
 each other's circles, counter-clockwise), it turns a head-on stop into a pass on the
 same side; the barriers are kept as before, since the turned nominal goes through
-the same filter. A robot within ``settled`` of its slot (``||phi_i|| <= settled``) is
-never turned: there the barrier it presses on is a neighbour at its own slot, and
+the same filter. A robot within ``settled`` of its slot (``||phi_i|| <= settled``, or its worst
+edge in a formed team: :mod:`baselines.settle`) is never turned: there the barrier it presses on is a neighbour at its own slot, and
 circling it keeps a tight formation moving (a livelock: 41 % of the triangle's
 episodes of ``shield:residual_ppo`` with every robot turned, none with the gate).
 No state and no randomness: same observations, same actions.
@@ -61,6 +61,7 @@ from typing import Any
 import numpy as np
 
 from baselines.cbf import cbf_filter
+from baselines.settle import slot_errors
 from formation_env.policy import BatchController, get_task, load_controller
 
 __all__ = ["ShieldController", "shield", "shield_ppo", "shield_residual_ppo"]
@@ -85,8 +86,9 @@ class ShieldController(BatchController):
             controller's speed (0: no deadlock resolution).
         stall: [-] a robot is stalled when the filter keeps less than this fraction
             of its inner controller's speed.
-        settled: [m] a robot whose formation error ``||phi_i||`` is at most this is
-            never turned (it is at its slot; 0: turn every stalled robot).
+        settled: [m] a robot whose formation error ``||phi_i||``, or in a formed team
+            whose worst edge (:mod:`baselines.settle`), is at most this is never
+            turned (it is at its slot; 0: turn every stalled robot).
         name: label for tables (default ``shield:<inner>``).
         **inner_params: parameters of the inner controller, when given by name.
 
@@ -193,8 +195,10 @@ class ShieldController(BatchController):
         obs = np.asarray(observations)
         rel, desired = self._others(obs)
         discs, mask = self._discs(obs)
-        phi = self.layout.get(obs, "formation_error").astype(np.float64)
-        far = np.sqrt(np.einsum("...k,...k->...", phi, phi)) > self.settled
+        # At its slot by phi_i, or by its worst edge in a formed team
+        # (baselines.settle: phi_i sums over the edges).
+        slot = slot_errors(self.layout, obs, self.settled, 0.0)
+        far = np.minimum(slot[..., 0], slot[..., 1]) > self.settled
         safe = cbf_filter(
             u, rel, desired, self.d, self.gamma, discs, mask,
             obstacle_margin=self.obstacle_margin, turn=np.where(far, self.turn, 0.0),

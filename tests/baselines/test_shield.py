@@ -171,14 +171,17 @@ def test_the_turn_resolves_the_head_on_deadlock():
 
 
 def test_a_settled_robot_is_not_turned_round_its_neighbour():
-    # The triangle's residual model pushes its settled robots a little into each
-    # other's barriers; turning them made the team circle (a livelock) in 41 % of the
-    # standard suite's episodes. Gated by settled, the shield forms the triangle.
+    # The triangle's residual model, without its own settle, pushes its settled
+    # robots a little into each other's barriers; turning them made the team circle
+    # (a livelock) in 41 % of the standard suite's episodes. Gated by settled, the
+    # shield forms the triangle.
     pytest.importorskip("agents")
     env = formation_env.vector_env(4, scenario="triangle", autoreset=False)
     livelock = []
     for settled in (0.0, 0.02):
-        controller = load_controller("shield:residual_ppo", env, settled=settled)
+        controller = load_controller(
+            "shield:residual_ppo", env, settled=settled, residual_fade=0.0
+        )
         episodes = rollout(controller, env, seed=3)
         livelock.append([bool(e.metrics["livelock"]) for e in episodes])
         if settled:
