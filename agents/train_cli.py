@@ -82,6 +82,7 @@ def _show(value: Any) -> str:
 
 _METAVARS = {
     "scenario": "NAME",
+    "base": "NAME",
     "scenarios": "NAME[:TEAMS]",
     "distill_from": "SOURCE",
     "out": "DIR",
@@ -101,7 +102,8 @@ _SHORT = {
     "env_kwargs": "Training env keyword arguments, e.g. '{\"dt\": 0.05}'",
     "log_std_init": "Initial log std of the Gaussian policy [log action units]",
     "residual_scale": "residual_ppo only: residual bound per component [u_max]",
-    "base_params": "residual_ppo only: the vector_field base's parameters (JSON)",
+    "base": "residual_ppo only: the base controller by name",
+    "base_params": "residual_ppo only: the base's parameters (JSON)",
 }
 """One-line summaries where a field's first clause is longer than a help line (the
 full text, with units, is the field's docstring in :class:`TrainConfig`)."""

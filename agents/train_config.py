@@ -105,10 +105,14 @@ class TrainConfig:
     """Initial log standard deviation of the Gaussian policy [log of action units]."""
     residual_scale: float = 0.5
     """residual_ppo only: bound of the learned residual per component [u_max]."""
+    base: str = "vector_field"
+    """residual_ppo only: the base controller, a registered name (``vector_field``,
+    ``khatib``, ...); the model's metadata names it, and acting rebuilds it."""
     base_params: dict = field(default_factory=dict)
-    """residual_ppo only: parameters of the ``vector_field`` base (JSON), e.g.
-    ``{"epsilon": 4.0}`` [units of ``VectorFieldParams``]; empty: Exp. 2's gains. The
-    model's metadata keeps every parameter of its base."""
+    """residual_ppo only: parameters of the base (JSON), e.g. ``{"epsilon": 4.0}``
+    [units of the base's parameters, ``VectorFieldParams`` by default]; empty: its
+    defaults (Exp. 2's gains). The model's metadata keeps every parameter of its
+    base."""
     eval_every: int = 250_000
     """Evaluate every this many robot-steps (0: only at the end)."""
     eval_episodes: int = 100
@@ -168,20 +172,26 @@ class TrainConfig:
             )
 
     def _check_base_params(self) -> None:
-        """Base parameters are a residual run's, declared by ``vector_field``."""
+        """The base and its parameters are a residual run's, declared by that base."""
         from formation_env.policy import check_params
 
         if not isinstance(self.base_params, dict):
             raise ValueError(
                 f"base_params must be a dict (JSON object), got {self.base_params!r}"
             )
-        if self.base_params and not self.residual:
+        changed = [
+            f"--{name.replace('_', '-')}"
+            for name, default in (("base", "vector_field"), ("base_params", {}))
+            if getattr(self, name) != default
+        ]
+        if changed and not self.residual:
             raise ValueError(
-                f"base_params applies to residual_ppo only (algo={self.algo!r} has no "
-                f"base); drop --base-params or use --algo residual_ppo"
+                f"{' and '.join(changed)} applies to residual_ppo only "
+                f"(algo={self.algo!r} has no base); drop it or use --algo residual_ppo"
             )
-        if self.base_params:
-            check_params("vector_field", self.base_params)
+        if self.residual:
+            # An unknown name, a parameter it does not declare, a wrong type.
+            check_params(self.base, self.base_params)
 
     def base_factory(self) -> Any:
         """``f(task) -> base controller`` of a residual run (``None`` otherwise)."""
@@ -189,8 +199,8 @@ class TrainConfig:
             return None
         from agents.residual import make_base
 
-        params = dict(self.base_params)
-        return lambda task: make_base(task, **params)
+        name, params = self.base, dict(self.base_params)
+        return lambda task: make_base(task, name, **params)
 
     def _check_mix(self) -> None:
         """A ``mix`` run names its scenarios and uses the k-nearest input."""

@@ -93,7 +93,7 @@ def model_metadata(
         "scenario": cfg.scenario,
         **task_fields(cfg, task),
         "residual_scale": cfg.residual_scale if residual else None,
-        "base": "vector_field" if residual else None,
+        "base": cfg.base if residual else None,
         "base_params": _base_params(base) if residual else None,
         "train_config": asdict(cfg),
         "command": command_line(cfg),

@@ -254,6 +254,40 @@ def test_a_residual_run_trains_over_the_base_it_is_given(tmp_path):
         tiny_config(tmp_path, base_params={"epsilon": 4.0})
 
 
+def test_a_residual_run_trains_over_another_base_by_name(tmp_path):
+    """--base khatib: the model file names it, and acting rebuilds it with its gains."""
+    pytest.importorskip("baselines.presets")
+    result = train(
+        tiny_config(
+            tmp_path,
+            scenario="triangle",
+            algo="residual_ppo",
+            total_timesteps=256,
+            base="khatib",
+            base_params={"d": 0.24, "eta": 30000.0},
+        )
+    )
+    assert result.metadata["base"] == "khatib"
+    assert result.metadata["base_params"]["d"] == 0.24
+    assert result.metadata["train_config"]["base"] == "khatib"
+    controller = residual_ppo(
+        formation_env.vector_env(1, scenario="triangle"), model=result.model_path
+    )
+    assert controller.base.name == "khatib"
+    assert (controller.base.law_params.d, controller.base.law_params.eta) == (
+        0.24,
+        30000.0,
+    )
+    with pytest.raises(ValueError, match="unknown controller 'khatibb'"):
+        tiny_config(tmp_path, algo="residual_ppo", base="khatibb")
+    with pytest.raises(ValueError, match="declares no parameter"):
+        tiny_config(
+            tmp_path, algo="residual_ppo", base="khatib", base_params={"epsilon": 4.0}
+        )
+    with pytest.raises(ValueError, match="--base applies to residual_ppo only"):
+        tiny_config(tmp_path, base="khatib")
+
+
 def test_resume_continues_from_the_checkpoint(tmp_path):
     first = train(tiny_config(tmp_path, total_timesteps=256))
     assert first.model.num_timesteps == 256
