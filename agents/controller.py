@@ -359,10 +359,10 @@ class LearnedController(BatchController):
             ``u_max``, ...); ``False`` only warns.
         safe: load without unpickling (see :func:`load_model`).
         residual_fade: [m] residual models only: within this distance of its slot,
-            and with no observed robot closer than ``1.25 d``, a robot's residual
-            fades linearly to zero, so the base settles it without the learned
-            part's bias (:func:`agents.residual.fade_weight`; 0: the full residual
-            everywhere, as in training).
+            with no observed robot closer than ``1.25 d`` or in a formed team, a
+            robot's residual fades linearly to zero, so the base settles it without
+            the learned part's bias (:func:`agents.residual.fade_weight`; 0: the full
+            residual everywhere, as in training).
 
     Raises:
         ModelLoadError: the file cannot be loaded, or the model was trained for another

@@ -286,11 +286,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     meta = result.metadata
+    # The comparison row: a residual run's own base, else the paper's field.
     ev, vf = meta["evaluation"], meta["evaluation_vector_field"]
+    versus = meta.get("base") or "vector_field"
     print(
         f"{cfg.scenario} {cfg.algo}: success {ev['success_rate']:.1%}, collisions "
         f"{ev['collision_rate']:.1%}, violations {ev['violation_rate']:.1%} on seeds "
-        f"{ev['seeds']} (vector_field: {vf['success_rate']:.1%} / "
+        f"{ev['seeds']} ({versus}: {vf['success_rate']:.1%} / "
         f"{vf['collision_rate']:.1%}); trained {meta['total_timesteps']} robot-steps "
         f"in {meta['train_wall_time_s']:.0f} s ({meta['env_steps_per_s']:.0f} "
         f"robot-steps/s) "

@@ -210,6 +210,7 @@ def _finish(
             "base_controller_share": round(base_time / wall, 4),
             "eval_time_s": round(state["eval_time_s"], 1),
             "evaluation": final | {"env_kwargs": {"scenario": cfg.scenario}},
+            # The key keeps its name in the file format; a residual run's is its base's.
             "evaluation_vector_field": vf_final,
             # Validation evaluations over training (also in evaluations.jsonl), so the
             # learning curve travels with the model.

@@ -461,6 +461,7 @@ SHIPPED = [
     ("triangle", "residual_ppo"),
     ("corridor", "ppo"),
     ("hexagon", "residual_ppo"),
+    ("crowd10", "residual_ppo"),
 ]
 
 

@@ -212,3 +212,26 @@ def test_the_hexagon_model_settles_in_the_formed_team():
             assert bool(m["success"]) is solved, (seed, fade, m["final_error_m"])
             assert m["final_error_m"] < 0.0105, (seed, fade)
             assert not (m["collision"] or m["violation"]), (seed, m)
+
+
+@pytest.mark.slow
+def test_the_crowd10_model_solves_seeds_the_general_model_fails():
+    """crowd10_residual_ppo (over Khatib, reach 1.25 d) forms where mix_residual_ppo
+    runs out of time, never below d.
+
+    docs/training.md ("crowd10: the general model over Khatib's potentials").
+    """
+    from formation_env.policy import load_controller
+    from formation_env.rollout import rollout
+
+    env = formation_env.vector_env(1, autoreset=False, scenario="crowd10")
+    for model, solved in (("mix_residual_ppo", False), (None, True)):
+        kwargs = {} if model is None else {"model": model}
+        controller = load_controller("residual_ppo", env, **kwargs)
+        for seed in (700_004, 700_007, 700_008):
+            (episode,) = rollout(controller, env, seed=seed)
+            m = episode.metrics
+            assert bool(m["success"]) is solved, (seed, model)
+            assert not m["collision"], (seed, model)
+            if solved:
+                assert not m["violation"], (seed, m["min_distance_ratio"])

@@ -96,6 +96,10 @@ def test_a_scenarios_own_model_wins_over_the_general_one():
     assert pretrained_path("hexagon", "residual_ppo").stem == "hexagon_residual_ppo"
     hexagon = residual_ppo(formation_env.vector_env(1, scenario="hexagon"))
     assert hexagon.k_neighbours == 6 and hexagon.base.law_params.epsilon == 4.5
+    # crowd10's own runs over Khatib's potentials with a wider reach (its metadata).
+    assert pretrained_path("crowd10", "residual_ppo").stem == "crowd10_residual_ppo"
+    crowd = residual_ppo(formation_env.vector_env(1, scenario="crowd10"))
+    assert crowd.base.name == "khatib" and crowd.base.law_params.d == 0.25
     assert pretrained_path("pair", "ppo").stem == "pair_ppo"
     # No own model for square: the general one, which was trained on it too.
     assert pretrained_path("square", "residual_ppo").stem == "mix_residual_ppo"

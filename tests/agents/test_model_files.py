@@ -24,10 +24,14 @@ import formation_env  # noqa: E402
 from agents.controller import LearnedController, ModelLoadError, load_model  # noqa: E402
 from agents.presets import pretrained  # noqa: E402
 from agents.runstate import sha256_file  # noqa: E402
+from baselines.khatib import KhatibParams  # noqa: E402
 from baselines.vector_field import VectorFieldParams  # noqa: E402
 
 torch.set_num_threads(1)
 
+
+BASE_LAWS = {"vector_field": VectorFieldParams, "khatib": KhatibParams}
+"""The parameter classes of the shipped residual models' bases."""
 
 FIELDS_ADDED_LATER = {"degree_normalised": False}
 """Base-law parameters newer than some shipped models, with the default that keeps the
@@ -50,7 +54,8 @@ def test_shipped_metadata_records_task_and_checksum(key):
         )
         assert (meta["task"]["dt"], meta["task"]["u_max"]) == (task.dt, task.u_max)
         if meta["algo"] == "residual_ppo":
-            fields = {f.name: f for f in dataclasses.fields(VectorFieldParams)}
+            law = BASE_LAWS[meta["base"]]
+            fields = {f.name: f for f in dataclasses.fields(law)}
             assert set(meta["base_params"]) <= set(fields)
             # A field added after the model shipped takes its default, which must
             # leave the trained base law as it was.
