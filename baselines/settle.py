@@ -81,7 +81,9 @@ def slot_errors(
     Returns:
         ``(..., n, 3)`` float64: ``||phi_i||`` [m]; the worst-edge error [m] when
         every observed robot is in place, else ``inf``; 1.0 where another robot is
-        near, else 0.0.
+        near, else 0.0. Where ``||phi_i|| >= radius`` and a robot is out of place, the
+        robot is not at its slot by either measure, and the scan stops there: *near*
+        then counts only the robots scanned.
     """
     obs = np.asarray(observations)
     flat = obs.reshape(-1, obs.shape[-1])
@@ -128,5 +130,7 @@ def slot_error(
                 px, py = px - ex, py - ey  # what is left: the goal, the unseen
         else:
             formed &= not close  # c_ij unknown: a close robot is out of place
+        if not formed and norm >= radius:
+            break  # decided: not at its slot either way (a crowd's usual case)
     worst = max(np.sqrt(pair), np.sqrt(px * px + py * py)) if formed else np.inf
     return norm, worst, 1.0 if near else 0.0
