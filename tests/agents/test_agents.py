@@ -230,23 +230,22 @@ def test_residual_training_runs(tmp_path):
         ppo(formation_env.vector_env(1, scenario="triangle"), model=result.model_path)
 
 
+def _residual_over(tmp_path, **base):
+    """A tiny residual run on the triangle over the given base, and its controller."""
+    pytest.importorskip("baselines.presets")
+    cfg = tiny_config(
+        tmp_path, scenario="triangle", algo="residual_ppo", total_timesteps=256, **base
+    )
+    result = train(cfg)
+    env = formation_env.vector_env(1, scenario="triangle")
+    return result.metadata, residual_ppo(env, model=result.model_path)
+
+
 def test_a_residual_run_trains_over_the_base_it_is_given(tmp_path):
     """--base-params reaches the training env, the evaluations and the model file."""
-    pytest.importorskip("baselines.presets")
-    result = train(
-        tiny_config(
-            tmp_path,
-            scenario="triangle",
-            algo="residual_ppo",
-            total_timesteps=256,
-            base_params={"epsilon": 4.0},
-        )
-    )
-    assert result.metadata["base_params"]["epsilon"] == 4.0
-    assert result.metadata["train_config"]["base_params"] == {"epsilon": 4.0}
-    controller = residual_ppo(
-        formation_env.vector_env(1, scenario="triangle"), model=result.model_path
-    )
+    meta, controller = _residual_over(tmp_path, base_params={"epsilon": 4.0})
+    assert meta["base_params"]["epsilon"] == 4.0
+    assert meta["train_config"]["base_params"] == {"epsilon": 4.0}
     assert controller.base.law_params.epsilon == 4.0
     with pytest.raises(ValueError, match="declares no parameter"):
         tiny_config(tmp_path, algo="residual_ppo", base_params={"epsilonn": 4.0})
@@ -256,28 +255,13 @@ def test_a_residual_run_trains_over_the_base_it_is_given(tmp_path):
 
 def test_a_residual_run_trains_over_another_base_by_name(tmp_path):
     """--base khatib: the model file names it, and acting rebuilds it with its gains."""
-    pytest.importorskip("baselines.presets")
-    result = train(
-        tiny_config(
-            tmp_path,
-            scenario="triangle",
-            algo="residual_ppo",
-            total_timesteps=256,
-            base="khatib",
-            base_params={"d": 0.24, "eta": 30000.0},
-        )
-    )
-    assert result.metadata["base"] == "khatib"
-    assert result.metadata["base_params"]["d"] == 0.24
-    assert result.metadata["train_config"]["base"] == "khatib"
-    controller = residual_ppo(
-        formation_env.vector_env(1, scenario="triangle"), model=result.model_path
-    )
+    gains = {"d": 0.24, "eta": 30000.0}
+    meta, controller = _residual_over(tmp_path, base="khatib", base_params=gains)
+    assert meta["base"] == meta["train_config"]["base"] == "khatib"
+    assert meta["base_params"]["d"] == 0.24
     assert controller.base.name == "khatib"
-    assert (controller.base.law_params.d, controller.base.law_params.eta) == (
-        0.24,
-        30000.0,
-    )
+    law = controller.base.law_params
+    assert (law.d, law.eta) == (0.24, 30000.0)
     with pytest.raises(ValueError, match="unknown controller 'khatibb'"):
         tiny_config(tmp_path, algo="residual_ppo", base="khatibb")
     with pytest.raises(ValueError, match="declares no parameter"):
