@@ -20,10 +20,11 @@ counter-clockwise tangents of the active barriers, and is filtered again. Like t
 paper's unstable focus (the jump ``epsilon`` of Prop. 2 makes robots slide around
 each other's circles, counter-clockwise), it turns a head-on stop into a pass on the
 same side; the barriers are kept as before, since the turned nominal goes through
-the same filter. A robot within ``settled`` of its slot (``||phi_i|| <= settled``, or its worst
-edge in a formed team: :mod:`baselines.settle`) is never turned: there the barrier it presses on is a neighbour at its own slot, and
-circling it keeps a tight formation moving (a livelock: 41 % of the triangle's
-episodes of ``shield:residual_ppo`` with every robot turned, none with the gate).
+the same filter. A robot within ``settled`` of its slot (``||phi_i|| <= settled``, or
+its worst edge in a formed team: :mod:`baselines.settle`) is never turned: there the
+barrier it presses on is a neighbour at its own slot, and circling it keeps a tight
+formation moving (a livelock: 41 % of the triangle's episodes of
+``shield:residual_ppo`` with every robot turned, none with the gate).
 No state and no randomness: same observations, same actions.
 
 What it guarantees, and under which dynamics:
