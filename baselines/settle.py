@@ -108,7 +108,7 @@ def _slot_rows(
 def slot_error(
     obs, r, phi, rel, desired, m, graph, valid, known, radius, clearance
 ):  # pragma: no cover
-    """Row ``r``'s ``(||phi_i||, worst edge or inf, near)``; see the module docstring."""
+    """Row ``r``'s ``(||phi_i||, worst edge or inf, near)`` (module docstring)."""
     px, py = np.float64(obs[r, phi]), np.float64(obs[r, phi + 1])
     norm = np.sqrt(px * px + py * py)
     limit, tol = clearance * clearance, 4.0 * radius * radius
