@@ -173,12 +173,15 @@ def core_final(
 ) -> dict[str, Any]:
     """The batched core's ``final_*`` entries of a same-step autoreset.
 
-    ``final_obs`` is a copy of the ending step's ``(B, n, obs_dim)`` observations,
-    ``_final`` the finished mask and ``final_info`` copies of the step's info arrays
-    and of the two entries above (the core's step infos are the ending instant's, as
-    SB3 reads them).
+    ``final_obs`` is the ending step's ``(B, n, obs_dim)`` observations (an array of
+    its own: the returned observations are another), ``_final`` the finished mask and
+    ``final_info`` copies of the step's info arrays and of ``_final`` (the core's step
+    infos are the ending instant's, as SB3 reads them), with ``final_obs`` itself:
+    copying the largest array of the step as well cost a batch of 8192 teams of ten
+    more than the step's kernels.
     """
     out: dict[str, Any] = {"final_obs": obs, "_final": finished}
-    arrays = {**infos, **out}
-    out["final_info"] = {k: v.copy() for k, v in arrays.items() if isinstance(v, np.ndarray)}
+    arrays = {**infos, "_final": finished}
+    final = {k: v.copy() for k, v in arrays.items() if isinstance(v, np.ndarray)}
+    out["final_info"] = {**final, "final_obs": obs}
     return out

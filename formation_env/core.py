@@ -528,14 +528,17 @@ class FormationCore(ResetMixin, GuardMixin, ResultsMixin, CompiledStepsMixin):
             self.done[envs] = True
         now = self._autoreset.after_step(finished, ended)  # SameStep: the finished
         if now is not None:
-            result.final_obs = self._obs.copy()
+            # The step's own array becomes final_obs: the restart below writes the
+            # new episodes' first observations into a copy of it.
+            result.final_obs = self._obs
             result.t = t.copy()  # the reset below zeroes the clocks of envs
             self._restart(np.flatnonzero(now))
             result.obs = self._obs
         if due is not None:
             # NextStep: the environments that ended last step report their first
-            # instant, reward 0 and both flags false.
-            self._restart(np.flatnonzero(due))
+            # instant, reward 0 and both flags false. Nothing outside holds this
+            # step's arrays yet, so the restart writes into them.
+            self._restart(np.flatnonzero(due), handed_out=False)
             result.obs, result.env_out, result.agent_out = (
                 self._obs, self._env_out, self._agent_out
             )
@@ -543,9 +546,14 @@ class FormationCore(ResetMixin, GuardMixin, ResultsMixin, CompiledStepsMixin):
             rewards[due] = 0.0
         return result
 
-    def _restart(self, envs: np.ndarray) -> None:
-        """Autoreset: new episodes in ``envs``, from their own generators."""
-        self._begin(envs, self._sample_starts(envs, None, None, self.rngs))
+    def _restart(self, envs: np.ndarray, handed_out: bool = True) -> None:
+        """Autoreset: new episodes in ``envs``, from their own generators.
+
+        ``handed_out``: whether the current output arrays may be held outside (then
+        the new episodes' first instant goes into copies of them).
+        """
+        starts = self._sample_starts(envs, None, None, self.rngs)
+        self._begin(envs, starts, handed_out)
 
     def _restart_all(self) -> StepResult:
         """NextStep with every environment due: they all start over, no physics."""

@@ -271,8 +271,15 @@ class ResetMixin:
                 f"spawn_radius"
             )
 
-    def _begin(self, envs: np.ndarray, starts: np.ndarray) -> None:
-        """Put new episodes into ``envs`` and evaluate their first instant."""
+    def _begin(
+        self, envs: np.ndarray, starts: np.ndarray, handed_out: bool = True
+    ) -> None:
+        """Put new episodes into ``envs`` and evaluate their first instant.
+
+        ``handed_out``: whether the current output arrays may be held outside (a
+        reset's, an autoreset's ``final_obs``); then the first instant is written
+        into copies of them, else (the arrays of a step not yet returned) in place.
+        """
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[envs] = True
         self.poses[envs] = starts
@@ -285,10 +292,10 @@ class ResetMixin:
             rs[envs, :, R_SIN] = np.sin(starts[..., 2])
         rs[envs, :, R_U : R_U + 2] = 0.0
         rs[envs, :, R_APPLIED : R_APPLIED + 4] = 0.0
-        # Fresh output arrays: earlier ones may have been handed out.
-        self._obs = self._obs.copy()
-        self._env_out = self._env_out.copy()
-        self._agent_out = self._agent_out.copy()
+        if handed_out:
+            self._obs = self._obs.copy()
+            self._env_out = self._env_out.copy()
+            self._agent_out = self._agent_out.copy()
         self._run_task(mask, True, None)
         self.episodes.start(mask)
         self._apply_hooks(mask, None, None, None)
