@@ -9,14 +9,24 @@ policy network on two OpenMP threads beside any other busy process then spends
 most of its time in OpenMP barriers: measured here 8x to 60x slower inference
 (``vector_env(16, scenario="crowd30")`` with the general PPO model).
 
-The ``workqueue`` layer has its own pthread pool that sleeps on condition variables
-and never touches OpenMP, so torch keeps the thread count it was given. Its
-workers do not run the caller's thread, though: each ``prange`` launch hands the
-work to a worker and waits, which under load costs more than the kernel itself at
-small batches. :func:`use_prange` therefore keeps one-thread cores on the serial
-kernels (the same bits), which run without reference counting (``_nrt=False``) and
-are as fast as the ``prange`` bodies or faster at every batch size measured, so no
-one-thread core hands its work to the pool.
+The ``tbb`` layer (Intel oneTBB, the ``tbb`` wheel that the package requires on
+Linux x86-64) and the ``workqueue`` layer have their own thread pools and never touch
+OpenMP, so torch keeps the thread count it was given. The package prefers ``tbb``:
+``workqueue``'s workers sleep on a condition variable between launches and most
+launches wait about half a millisecond for the second one to wake, as long as the
+task kernel itself at 8192 teams of 3, so two threads ran a step no faster than one.
+TBB's workers keep looking for work for a moment after a launch and the caller runs
+a share of the loop itself (``benchmarks/speed.py --sections c``, "after a gap":
+0.56 ms against 1.13 ms at every gap up to 1 ms). The pip wheel puts ``libtbb.so.12``
+beside the interpreter's ``lib`` folder, where the dynamic loader does not look, so
+:func:`_load_tbb` loads it by its path first; where it cannot (no wheel, too old a
+TBB, another platform) ``workqueue`` is taken.
+
+Either pool hands the work of a launch to other threads, which under load costs
+more than the kernel itself at small batches. :func:`use_prange` therefore keeps
+one-thread cores on the serial kernels (the same bits), which run without reference
+counting (``_nrt=False``) and are as fast as the ``prange`` bodies or faster at
+every batch size measured, so no one-thread core (the default) ever starts a pool.
 
 A layer the user chose (``NUMBA_THREADING_LAYER``, or ``numba.config`` before the
 first launch) is kept as it is.
@@ -24,14 +34,18 @@ first launch) is kept as it is.
 
 from __future__ import annotations
 
+import ctypes
 import os
+from importlib import metadata
 
 import numba
 
 __all__ = ["configure", "threading_layer", "use_prange"]
 
-LAYER = "workqueue"
-"""The layer chosen when the user has not chosen one."""
+LAYERS = ("tbb", "workqueue")
+"""The layers chosen when the user has not chosen one, in order of preference."""
+TBB_LIBRARY = "libtbb.so.12"
+"""The library numba's TBB layer links against (its Linux soname)."""
 
 ONE_THREAD_SERIAL_RATES = {
     (64, 3): (3.19, 1.41),
@@ -55,6 +69,34 @@ def _launched() -> bool:
     return bool(parallel._is_initialized)
 
 
+def _load_tbb() -> bool:
+    """Whether numba's TBB layer can run here, loading the ``tbb`` wheel's library.
+
+    Loaded with ``RTLD_GLOBAL`` by its path, the library satisfies the soname that
+    numba's ``tbbpool`` extension asks the loader for. Nothing is started: a pool
+    starts at the first ``prange`` launch.
+    """
+    try:
+        files = metadata.files("tbb") or []
+    except metadata.PackageNotFoundError:
+        files = []
+    for file in files:
+        if file.name == TBB_LIBRARY:
+            try:
+                ctypes.CDLL(str(file.locate()), mode=ctypes.RTLD_GLOBAL)
+            except OSError:
+                return False
+            break
+    try:
+        from numba.np.ufunc import parallel
+
+        parallel._check_tbb_version_compatible()  # ImportError: too old a TBB
+        from numba.np.ufunc import tbbpool  # noqa: F401
+    except (ImportError, OSError):
+        return False
+    return True
+
+
 def configure() -> str:
     """Choose ``workqueue`` unless the user chose a layer or one is running.
 
@@ -69,9 +111,12 @@ def configure() -> str:
         return threading_layer()
     chosen = os.environ.get("NUMBA_THREADING_LAYER")
     if chosen is None and str(numba.config.THREADING_LAYER).lower() == "default":
-        os.environ["NUMBA_THREADING_LAYER"] = LAYER
-        numba.config.THREADING_LAYER = LAYER
-        return LAYER
+        layer = LAYERS[0] if _load_tbb() else LAYERS[1]
+        os.environ["NUMBA_THREADING_LAYER"] = layer
+        numba.config.THREADING_LAYER = layer
+        return layer
+    if str(chosen or numba.config.THREADING_LAYER).lower() == LAYERS[0]:
+        _load_tbb()  # the user's choice: make it loadable as well
     return str(chosen or numba.config.THREADING_LAYER).lower()
 
 

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from importlib import metadata
 
 import numpy as np
 import pytest
@@ -43,8 +44,46 @@ def _probe(env_vars: dict, before: str = "", after: str = "", threads: int = 1) 
     return json.loads(run.stdout.strip().splitlines()[-1])
 
 
-def test_workqueue_is_chosen_when_the_user_chose_none():
-    assert _probe({})["layer"] == "workqueue"
+def _preferred() -> str:
+    """The layer the package picks here: TBB where its wheel loads, else workqueue."""
+    return "tbb" if _threads._load_tbb() else "workqueue"
+
+
+def test_the_preferred_layer_is_chosen_when_the_user_chose_none():
+    assert _probe({})["layer"] == _preferred()
+
+
+def _has_tbb_wheel() -> bool:
+    try:
+        metadata.version("tbb")
+    except metadata.PackageNotFoundError:
+        return False
+    return True
+
+
+needs_tbb = pytest.mark.skipif(
+    not _has_tbb_wheel(), reason="the tbb wheel (a Linux x86-64 dependency)"
+)
+
+
+@needs_tbb
+def test_tbb_is_chosen_where_its_wheel_is_installed():
+    assert _probe({})["layer"] == "tbb"
+
+
+HIDE_TBB = """
+import sys
+sys.modules["numba.np.ufunc.tbbpool"] = None  # import fails: as where TBB is absent
+"""
+
+
+def test_workqueue_is_chosen_where_tbb_cannot_load():
+    assert _probe({}, before=HIDE_TBB)["layer"] == "workqueue"
+
+
+@needs_tbb
+def test_a_user_choice_of_tbb_loads_the_wheel():
+    assert _probe({"NUMBA_THREADING_LAYER": "tbb"})["layer"] == "tbb"
 
 
 def test_a_layer_the_user_chose_is_kept():
@@ -58,7 +97,7 @@ def test_torch_keeps_its_thread_count_after_a_parallel_launch():
         before="import torch; torch.set_num_threads(1)",
         after="out['torch'] = torch.get_num_threads()",
     )
-    assert out == {"layer": "workqueue", "torch": 1}
+    assert out == {"layer": _preferred(), "torch": 1}
 
 
 def test_one_thread_takes_the_serial_kernels_at_every_batch_size():
