@@ -446,6 +446,7 @@ SHIPPED = [
     ("corridor", "ppo"),
     ("hexagon", "residual_ppo"),
     ("crowd10", "residual_ppo"),
+    ("crowd30", "residual_ppo"),
 ]
 
 

@@ -235,3 +235,24 @@ def test_the_crowd10_model_solves_seeds_the_general_model_fails():
             assert not m["collision"], (seed, model)
             if solved:
                 assert not m["violation"], (seed, m["min_distance_ratio"])
+
+
+@pytest.mark.slow
+def test_the_crowd30_model_forms_without_collision_where_the_general_model_collides():
+    """crowd30_residual_ppo (over Khatib, reach 1.1 d, eta 3000) forms crowd30 teams,
+    never touching, where mix_residual_ppo collides or runs out of time; it passes
+    inside d on the way (the documented cost, docs/training.md "crowd30").
+    """
+    from formation_env.policy import load_controller
+    from formation_env.rollout import rollout
+
+    env = formation_env.vector_env(3, autoreset=False, scenario="crowd30")
+    seeds = 700_000  # rollout seeds env b with seed + b
+    general = load_controller("residual_ppo", env, model="mix_residual_ppo")
+    own = load_controller("residual_ppo", env)
+    assert own.metadata["scenarios"] == ["crowd30"]
+    for controller, solved in ((general, False), (own, True)):
+        for m in (e.metrics for e in rollout(controller, env, seed=seeds)):
+            assert bool(m["success"]) is solved, m
+            if solved:
+                assert not m["collision"] and m["min_distance_ratio"] > 0.5, m

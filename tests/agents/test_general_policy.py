@@ -100,6 +100,13 @@ def test_a_scenarios_own_model_wins_over_the_general_one():
     assert pretrained_path("crowd10", "residual_ppo").stem == "crowd10_residual_ppo"
     crowd = residual_ppo(formation_env.vector_env(1, scenario="crowd10"))
     assert crowd.base.name == "khatib" and crowd.base.law_params.d == 0.25
+    # crowd30's over a narrower, weaker one: live there, but inside d (docs/training.md).
+    assert pretrained_path("crowd30", "residual_ppo").stem == "crowd30_residual_ppo"
+    crowd = residual_ppo(formation_env.vector_env(1, scenario="crowd30"))
+    assert crowd.base.name == "khatib" and crowd.base.law_params.d == 0.22
+    assert crowd.base.law_params.eta == 3000.0
+    # The scale scenarios have none of their own: the general model.
+    assert pretrained_path("crowd100", "residual_ppo").stem == "mix_residual_ppo"
     assert pretrained_path("pair", "ppo").stem == "pair_ppo"
     # No own model for square: the general one, which was trained on it too.
     assert pretrained_path("square", "residual_ppo").stem == "mix_residual_ppo"
