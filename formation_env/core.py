@@ -40,6 +40,7 @@ from gymnasium.utils import seeding
 
 import formation_env._threads as _threads
 import formation_env.kernel as kernel
+import formation_env.parallel_step as parallel_step
 from formation_env.actions import to_continuous
 from formation_env.autoreset import Autoreset, AutoresetMode
 from formation_env.config import EnvConfig, build_task, check_actions, make_config
@@ -265,6 +266,9 @@ class FormationCore(ResetMixin, GuardMixin, ResultsMixin, CompiledStepsMixin):
         self._parallel = _threads.use_prange(self.num_envs, self.num_threads)
         self._task_kernels = (kernel.task_serial, kernel.task_parallel)
         self._dyn_kernels = (self.dynamics.kernel(False), self.dynamics.kernel(True))
+        # Built-in models on more threads: one launch a step (formation_env.parallel_step).
+        self._step_kernel = parallel_step.step_kernel(self._dyn_kernels[0])
+        self._bad = np.full(self.num_envs, -1, dtype=np.int64)
 
     def _call(self, kernels: tuple[Any, Any], *args: Any) -> None:
         """Run a kernel: the ``prange`` one if it applies, else the serial one.
@@ -406,17 +410,18 @@ class FormationCore(ResetMixin, GuardMixin, ResultsMixin, CompiledStepsMixin):
             if self._noisy_act
             else self._no_noise
         )
-        self._call(
-            self._dyn_kernels,
-            active, arr, self.poses, self.extra, self._rs, self._delay, noise, self._dyn_params,
-        )  # fmt: skip
-        bad = kernel.first_nonfinite(active, self.poses, self.extra, self._rs)
-        if bad >= 0:
-            self._refuse_nonfinite(bad)
         previous = (self._obs, self._env_out, self._agent_out, self._rewards)
-        self._obs, self._env_out, self._agent_out, rewards = self._outputs()
-        self._rewards = rewards
-        self._run_task(active, False, arr)
+        if not self._fused_step(active, arr, noise):
+            self._call(
+                self._dyn_kernels,
+                active, arr, self.poses, self.extra, self._rs, self._delay, noise, self._dyn_params,
+            )  # fmt: skip
+            bad = kernel.first_nonfinite(active, self.poses, self.extra, self._rs)
+            if bad >= 0:
+                self._refuse_nonfinite(bad)
+            self._obs, self._env_out, self._agent_out, self._rewards = self._outputs()
+            self._run_task(active, False, arr)
+        rewards = self._rewards
         if not full:
             # Frozen environments keep their last observation and metrics.
             frozen = ~active
@@ -433,6 +438,42 @@ class FormationCore(ResetMixin, GuardMixin, ResultsMixin, CompiledStepsMixin):
             terminated &= ~due  # frozen last step, starting over now: no end again
             truncated &= ~due
         return self._end_episodes(rewards, terminated, truncated, due)
+
+    def _fused_step(
+        self, active: np.ndarray, arr: np.ndarray, noise: np.ndarray
+    ) -> bool:
+        """Dynamics, finite check and task in one ``prange`` launch, where it applies.
+
+        It applies with more than one thread, a built-in dynamics model and no other
+        Python thread in a ``prange`` kernel (:mod:`formation_env.parallel_step`);
+        returns whether it ran. The observation noise is drawn before the launch,
+        after the actuation noise, as the separate kernels draw it.
+        """
+        step = self._step_kernel
+        if not self._parallel or step is None:
+            return False
+        if not _PARALLEL_LOCK.acquire(blocking=False):
+            return False
+        try:
+            obs_noise = self._draws(active, 3) if self._noisy_obs else self._no_noise
+            fresh = self._outputs()
+            obs, env_out, agent_out, rewards = fresh
+            self._bad[:] = -1
+            numba.set_num_threads(self.num_threads)
+            step(
+                active, arr, self.poses, self.extra, self._rs, self._delay, noise, self._dyn_params,
+                obs_noise, self._geom, self._obstacles, self._task_params, self._template, self.t,
+                self._acc, self._ring, obs, rewards, env_out, agent_out, self._bad,
+            )  # fmt: skip
+        finally:
+            _PARALLEL_LOCK.release()
+        hit = np.flatnonzero(self._bad >= 0)
+        if hit.size:
+            self._spare = fresh  # the outputs stay those of the last step
+            b = int(hit[0])
+            self._refuse_nonfinite(b * self.n_agents + int(self._bad[b]))
+        self._obs, self._env_out, self._agent_out, self._rewards = fresh
+        return True
 
     def _outputs(self) -> tuple[np.ndarray, ...]:
         """This step's output arrays: observations, team and robot metrics, rewards.
@@ -540,7 +581,9 @@ class FormationCore(ResetMixin, GuardMixin, ResultsMixin, CompiledStepsMixin):
             # step's arrays yet, so the restart writes into them.
             self._restart(np.flatnonzero(due), handed_out=False)
             result.obs, result.env_out, result.agent_out = (
-                self._obs, self._env_out, self._agent_out
+                self._obs,
+                self._env_out,
+                self._agent_out,
             )
             result.user = dict(self._user_step) if self._user else None
             rewards[due] = 0.0

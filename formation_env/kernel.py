@@ -472,25 +472,36 @@ def task_parallel(*args) -> None:
         _task_prange(*args)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def nonfinite_robot(b, poses, extra, rs):
+    """The first robot ``i`` of environment ``b`` whose state is not finite, or ``-1``.
+
+    Reads its pose, extra state and heading ``cos``/``sin`` (what the next step and
+    the metrics read).
+    """
+    for i in range(poses.shape[1]):
+        total = poses[b, i, 0] + poses[b, i, 1] + poses[b, i, 2]
+        total += rs[b, i, R_COS] + rs[b, i, R_SIN]
+        for k in range(extra.shape[2]):
+            total += extra[b, i, k]
+        # NaN and inf (of either sign) propagate into the sum; finite values
+        # bounded as the state is cannot overflow it.
+        if not math.isfinite(total):
+            return i
+    return -1
+
+
 @njit(**SERIAL)
 def first_nonfinite(active, poses, extra, rs):
     """The first robot whose state is not finite after a dynamics step, or ``-1``.
 
-    Checks each active environment's poses, extra state and heading ``cos``/``sin``
-    (what the next step and the metrics read) and returns ``b * n + i`` of the first
-    robot with a NaN or inf. One pass over the state: a small share of a step.
+    Checks each active environment (:func:`nonfinite_robot`) and returns ``b * n + i``
+    of the first robot with a NaN or inf. One pass over the state: a small share of
+    a step.
     """
-    B, n = poses.shape[0], poses.shape[1]
-    for b in range(B):
-        if not active[b]:
-            continue
-        for i in range(n):
-            total = poses[b, i, 0] + poses[b, i, 1] + poses[b, i, 2]
-            total += rs[b, i, R_COS] + rs[b, i, R_SIN]
-            for k in range(extra.shape[2]):
-                total += extra[b, i, k]
-            # NaN and inf (of either sign) propagate into the sum; finite values
-            # bounded as the state is cannot overflow it.
-            if not math.isfinite(total):
-                return b * n + i
+    for b in range(poses.shape[0]):
+        if active[b]:
+            i = nonfinite_robot(b, poses, extra, rs)
+            if i >= 0:
+                return b * poses.shape[1] + i
     return -1

@@ -15,7 +15,7 @@ import formation_env
 def _aec_run(actions, spoil=False):
     env = formation_env.env(scenario="triangle", max_cycles=4)
     env.reset(seed=3)
-    for k, agent in enumerate(env.agent_iter()):
+    for k, _agent in enumerate(env.agent_iter()):
         *_, term, trunc, _ = env.last()
         if term or trunc:
             env.step(None)

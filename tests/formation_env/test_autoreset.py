@@ -95,7 +95,7 @@ def test_vector_env_same_step_keeps_the_terminal_observation_in_final_obs():
         actions = rng.uniform(-1, 1, (3, 2, 2))
         obs, rew, term, trunc, infos = env.step(actions)
         for b, single in enumerate(oracle):
-            o, r, te, tr, _ = single.step(dict(zip(single.possible_agents, actions[b])))
+            o, r, te, tr, _ = single.step(dict(zip(single.possible_agents, actions[b], strict=True)))
             last = np.stack(list(o.values()))
             done = te["robot_0"] or tr["robot_0"]
             assert done == bool(infos.get("_final", np.zeros(3, bool))[b])

@@ -56,7 +56,7 @@ def _core_state(core):
 
 
 def _same(before, after):
-    return all(np.array_equal(a, b, equal_nan=True) for a, b in zip(before, after))
+    return all(np.array_equal(a, b, equal_nan=True) for a, b in zip(before, after, strict=True))
 
 
 # --------------------------------------------------------------- non-finite state

@@ -56,7 +56,7 @@ def test_a_registered_metric_is_in_every_single_team_shell(metric):
     aec = formation_env.env(**KW)
     aec.reset(seed=0)
     seen = {}
-    for agent in aec.agent_iter():
+    for _agent in aec.agent_iter():
         _, _, term, trunc, info = aec.last()
         seen = info
         aec.step(None if term or trunc else np.array([0.5, -0.5]))

@@ -159,3 +159,49 @@ def test_the_prange_task_body_gives_the_serial_bits(kwargs):
     for a, b, c in zip(serial, pranged, caller, strict=True):
         if isinstance(a, np.ndarray):
             assert np.array_equal(a, b) and np.array_equal(a, c)
+
+
+@pytest.mark.parametrize("dynamics", ["unicycle", "point", "unicycle_accel"])
+def test_the_one_launch_step_gives_the_separate_kernels_bits(dynamics):
+    # More threads run dynamics, check and task in one prange loop
+    # (formation_env.parallel_step); forced here whatever numba's thread count.
+    actions = np.random.default_rng(4).uniform(-1, 1, (20, 10, 4, 2))
+
+    def rollout(parallel: bool) -> list:
+        env = FormationCore(10, n_agents=4, max_cycles=8, dynamics=dynamics)
+        assert env._step_kernel is not None  # a built-in model has one
+        env._parallel = parallel
+        out = [env.reset(seed=2)[0].copy()]
+        for a in actions:
+            obs, rewards, term, trunc, infos = env.step(a)
+            out += [
+                obs.copy(),
+                rewards.copy(),
+                term.copy(),
+                infos["min_distance"].copy(),
+            ]
+        return out
+
+    for a, b in zip(rollout(False), rollout(True), strict=True):
+        assert np.array_equal(a, b)
+
+
+def test_the_one_launch_step_refuses_a_non_finite_state_as_the_serial_one():
+    from formation_env import NonFiniteStateError
+
+    messages = []
+    for parallel in (False, True):
+        env = FormationCore(3, n_agents=3, autoreset=False)
+        env._parallel = parallel
+        before = env.reset(seed=0)[0].copy()
+        env.poses[1, 2, 0] = np.nan
+        with pytest.raises(
+            NonFiniteStateError, match=r"robot_2 \(environment 1\)"
+        ) as err:
+            env.step(np.zeros((3, 3, 2)))
+        messages.append(str(err.value))
+        # The refused step leaves the outputs of the last one.
+        assert np.array_equal(env.observations, before)
+        with pytest.raises(RuntimeError, match="reset"):
+            env.step(np.zeros((3, 3, 2)))
+    assert messages[0] == messages[1]

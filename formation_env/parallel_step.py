@@ -1,0 +1,92 @@
+"""A step on more than one thread: dynamics, finite check and task in one launch.
+
+With ``num_threads > 1`` a step used to launch three loops over the environments:
+the dynamics model's ``prange`` kernel, the serial finite check and the task's
+``prange`` kernel. Each launch hands its environments to the pool's threads anew,
+so the state one thread had just written was read by the other from its cache
+(the serial check read all of it), and two threads ran a step at 8192 teams of 3
+no faster than one. Here each environment's dynamics, check and task run in the
+same iteration of one ``prange`` loop, on one thread, with its data in that
+thread's cache. Timed alone (``benchmarks/speed.py --sections c`` times whole
+steps): at 8192 x 3 the three launches take 2.8 ms on two threads and this one
+1.9 ms, against 4.4 ms for the serial kernels on one.
+
+The same per-environment functions run in the same order on the same arrays, so
+the results are the same bits (``tests/formation_env/test_threads.py``). Only the
+built-in dynamics models have a kernel here (a registered model's own kernel runs
+as before, with the save and restore that guards user code).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from numba import njit, prange
+
+from formation_env.dynamics import point, unicycle, unicycle_accel
+from formation_env.kernel import _task_env, nonfinite_robot
+
+__all__ = ["step_kernel"]
+
+
+# One function per model, not one factory: numba caches compiled code per function.
+# The body after the dynamics call is the same in the three.
+@njit(cache=True, parallel=True, error_model="numpy", _nrt=False)
+def _unicycle(
+    active, actions, poses, extra, rs, delay, noise, params, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out, bad
+):  # fmt: skip  # pragma: no cover - compiled
+    for b in prange(poses.shape[0]):
+        if active[b]:
+            unicycle.advance_env(b, actions, poses, rs, delay, noise, params)
+            bad[b] = nonfinite_robot(b, poses, extra, rs)
+            if bad[b] < 0:
+                _task_env(b, False, actions, poses, rs, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out)  # fmt: skip
+
+
+@njit(cache=True, parallel=True, error_model="numpy", _nrt=False)
+def _point(
+    active, actions, poses, extra, rs, delay, noise, params, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out, bad
+):  # fmt: skip  # pragma: no cover - compiled
+    for b in prange(poses.shape[0]):
+        if active[b]:
+            point.advance_env(b, actions, poses, rs, delay, noise, params)
+            bad[b] = nonfinite_robot(b, poses, extra, rs)
+            if bad[b] < 0:
+                _task_env(b, False, actions, poses, rs, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out)  # fmt: skip
+
+
+@njit(cache=True, parallel=True, error_model="numpy", _nrt=False)
+def _unicycle_accel(
+    active, actions, poses, extra, rs, delay, noise, params, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out, bad
+):  # fmt: skip  # pragma: no cover - compiled
+    for b in prange(poses.shape[0]):
+        if active[b]:
+            unicycle_accel.advance_env(
+                b, actions, poses, extra, rs, delay, noise, params
+            )
+            bad[b] = nonfinite_robot(b, poses, extra, rs)
+            if bad[b] < 0:
+                _task_env(b, False, actions, poses, rs, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out)  # fmt: skip
+
+
+_KERNELS = {
+    unicycle.advance_serial: _unicycle,
+    point.advance_serial: _point,
+    unicycle_accel.advance_serial: _unicycle_accel,
+}
+"""The built-in models' serial dynamics kernels and their fused steps."""
+
+
+def step_kernel(serial_dynamics: Any) -> Any:
+    """The fused ``prange`` step for a dynamics model, or ``None`` (no built-in one).
+
+    Args:
+        serial_dynamics: the model's serial kernel (``Dynamics.kernel(False)``).
+
+    Returns:
+        An ``njit`` function of the dynamics kernel's arguments, then the task
+        kernel's from the observation noise on (``start`` is false), then ``bad``,
+        an ``int64 (B,)`` array it fills with each active environment's first
+        non-finite robot or ``-1`` (the task is skipped in such an environment).
+    """
+    return _KERNELS.get(serial_dynamics)
