@@ -36,16 +36,20 @@ from __future__ import annotations
 
 import ctypes
 import os
+import threading
 from importlib import metadata
 
 import numba
 
-__all__ = ["configure", "threading_layer", "use_prange"]
+__all__ = ["PARALLEL_LOCK", "configure", "threading_layer", "use_prange"]
 
 LAYERS = ("tbb", "workqueue")
 """The layers chosen when the user has not chosen one, in order of preference."""
 TBB_LIBRARY = "libtbb.so.12"
 """The library numba's TBB layer links against (its Linux soname)."""
+PARALLEL_LOCK = threading.Lock()
+"""Held while a core's ``prange`` kernel runs: another Python thread runs the serial
+one (``workqueue`` must not be entered from two threads at once)."""
 
 ONE_THREAD_SERIAL_RATES = {
     (64, 3): (3.19, 1.41),

@@ -31,7 +31,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
-import threading
 from typing import Any
 
 import numba
@@ -54,6 +53,7 @@ from formation_env.episode import EpisodeStats
 from formation_env.fused import CompiledStepsMixin
 from formation_env.hooks import StepView, overrides, task_hooks
 from formation_env.metrics import SUCCESS_TOLERANCE, VIOLATION_RATIO, user_metrics
+from formation_env.parallel_step import ParallelStepMixin
 from formation_env.schema import AGENT_INFO_KEYS, STEP_INFO_KEYS
 from formation_env.task import TaskInfo
 
@@ -70,11 +70,12 @@ __all__ = [
 
 from formation_env.metrics import BUILTIN_NAMES as EPISODE_KEYS  # noqa: E402
 
-_PARALLEL_LOCK = threading.Lock()
-"""Held while a ``prange`` kernel runs: another Python thread runs the serial one."""
+_PARALLEL_LOCK = _threads.PARALLEL_LOCK
 
 
-class FormationCore(ResetMixin, GuardMixin, ResultsMixin, CompiledStepsMixin):
+class FormationCore(
+    ResetMixin, GuardMixin, ResultsMixin, CompiledStepsMixin, ParallelStepMixin
+):
     """``num_envs`` formation-control tasks stepped together by compiled kernels.
 
     Args:
@@ -438,42 +439,6 @@ class FormationCore(ResetMixin, GuardMixin, ResultsMixin, CompiledStepsMixin):
             terminated &= ~due  # frozen last step, starting over now: no end again
             truncated &= ~due
         return self._end_episodes(rewards, terminated, truncated, due)
-
-    def _fused_step(
-        self, active: np.ndarray, arr: np.ndarray, noise: np.ndarray
-    ) -> bool:
-        """Dynamics, finite check and task in one ``prange`` launch, where it applies.
-
-        It applies with more than one thread, a built-in dynamics model and no other
-        Python thread in a ``prange`` kernel (:mod:`formation_env.parallel_step`);
-        returns whether it ran. The observation noise is drawn before the launch,
-        after the actuation noise, as the separate kernels draw it.
-        """
-        step = self._step_kernel
-        if not self._parallel or step is None:
-            return False
-        if not _PARALLEL_LOCK.acquire(blocking=False):
-            return False
-        try:
-            obs_noise = self._draws(active, 3) if self._noisy_obs else self._no_noise
-            fresh = self._outputs()
-            obs, env_out, agent_out, rewards = fresh
-            self._bad[:] = -1
-            numba.set_num_threads(self.num_threads)
-            step(
-                active, arr, self.poses, self.extra, self._rs, self._delay, noise, self._dyn_params,
-                obs_noise, self._geom, self._obstacles, self._task_params, self._template, self.t,
-                self._acc, self._ring, obs, rewards, env_out, agent_out, self._bad,
-            )  # fmt: skip
-        finally:
-            _PARALLEL_LOCK.release()
-        hit = np.flatnonzero(self._bad >= 0)
-        if hit.size:
-            self._spare = fresh  # the outputs stay those of the last step
-            b = int(hit[0])
-            self._refuse_nonfinite(b * self.n_agents + int(self._bad[b]))
-        self._obs, self._env_out, self._agent_out, self._rewards = fresh
-        return True
 
     def _outputs(self) -> tuple[np.ndarray, ...]:
         """This step's output arrays: observations, team and robot metrics, rewards.

@@ -21,12 +21,15 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba
+import numpy as np
 from numba import njit, prange
 
+from formation_env._threads import PARALLEL_LOCK
 from formation_env.dynamics import point, unicycle, unicycle_accel
 from formation_env.kernel import _task_env, nonfinite_robot
 
-__all__ = ["step_kernel"]
+__all__ = ["ParallelStepMixin", "step_kernel"]
 
 
 # One function per model, not one factory: numba caches compiled code per function.
@@ -90,3 +93,43 @@ def step_kernel(serial_dynamics: Any) -> Any:
         non-finite robot or ``-1`` (the task is skipped in such an environment).
     """
     return _KERNELS.get(serial_dynamics)
+
+
+class ParallelStepMixin:
+    """:meth:`_fused_step` for :class:`~formation_env.core.FormationCore`."""
+
+    def _fused_step(
+        self, active: np.ndarray, arr: np.ndarray, noise: np.ndarray
+    ) -> bool:
+        """Dynamics, finite check and task in one ``prange`` launch, where it applies.
+
+        It applies with more than one thread, a built-in dynamics model and no other
+        Python thread in a ``prange`` kernel (:mod:`formation_env.parallel_step`);
+        returns whether it ran. The observation noise is drawn before the launch,
+        after the actuation noise, as the separate kernels draw it.
+        """
+        step = self._step_kernel
+        if not self._parallel or step is None:
+            return False
+        if not PARALLEL_LOCK.acquire(blocking=False):
+            return False
+        try:
+            obs_noise = self._draws(active, 3) if self._noisy_obs else self._no_noise
+            fresh = self._outputs()
+            obs, env_out, agent_out, rewards = fresh
+            self._bad[:] = -1
+            numba.set_num_threads(self.num_threads)
+            step(
+                active, arr, self.poses, self.extra, self._rs, self._delay, noise, self._dyn_params,
+                obs_noise, self._geom, self._obstacles, self._task_params, self._template, self.t,
+                self._acc, self._ring, obs, rewards, env_out, agent_out, self._bad,
+            )  # fmt: skip
+        finally:
+            PARALLEL_LOCK.release()
+        hit = np.flatnonzero(self._bad >= 0)
+        if hit.size:
+            self._spare = fresh  # the outputs stay those of the last step
+            b = int(hit[0])
+            self._refuse_nonfinite(b * self.n_agents + int(self._bad[b]))
+        self._obs, self._env_out, self._agent_out, self._rewards = fresh
+        return True
