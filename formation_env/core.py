@@ -268,7 +268,7 @@ class FormationCore(
         self._task_kernels = (kernel.task_serial, kernel.task_parallel)
         self._dyn_kernels = (self.dynamics.kernel(False), self.dynamics.kernel(True))
         # Built-in models on more threads: one launch a step (formation_env.parallel_step).
-        self._step_kernel = parallel_step.step_kernel(self._dyn_kernels[0])
+        self._step_code = parallel_step.step_code(self._dyn_kernels[0])
         self._bad = np.full(self.num_envs, -1, dtype=np.int64)
 
     def _call(self, kernels: tuple[Any, Any], *args: Any) -> None:

@@ -13,7 +13,7 @@ steps): at 8192 x 3 the three launches take 2.8 ms on two threads and this one
 
 The same per-environment functions run in the same order on the same arrays, so
 the results are the same bits (``tests/formation_env/test_threads.py``). Only the
-built-in dynamics models have a kernel here (a registered model's own kernel runs
+built-in dynamics models run here (a registered model's own kernel runs
 as before, with the save and restore that guards user code).
 """
 
@@ -27,72 +27,44 @@ from numba import njit, prange
 
 from formation_env._threads import PARALLEL_LOCK
 from formation_env.dynamics import point, unicycle, unicycle_accel
+from formation_env.fused import _DYNAMICS
 from formation_env.kernel import _task_env, nonfinite_robot
 
-__all__ = ["ParallelStepMixin", "step_kernel"]
+__all__ = ["ParallelStepMixin", "step_code"]
 
 
-# One function per model, not one factory: numba caches compiled code per function.
-# The body after the dynamics call is the same in the three.
 @njit(cache=True, parallel=True, error_model="numpy", _nrt=False)
-def _unicycle(
-    active, actions, poses, extra, rs, delay, noise, params, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out, bad
+def _step(
+    dyn, active, actions, poses, extra, rs, delay, noise, params, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out, bad
 ):  # fmt: skip  # pragma: no cover - compiled
+    # dyn: the model's code in formation_env.fused (one kernel for the three models,
+    # as env_step there; the branch is the same for every environment).
     for b in prange(poses.shape[0]):
         if active[b]:
-            unicycle.advance_env(b, actions, poses, rs, delay, noise, params)
+            if dyn == 0:
+                unicycle.advance_env(b, actions, poses, rs, delay, noise, params)
+            elif dyn == 1:
+                point.advance_env(b, actions, poses, rs, delay, noise, params)
+            else:
+                unicycle_accel.advance_env(
+                    b, actions, poses, extra, rs, delay, noise, params
+                )
             bad[b] = nonfinite_robot(b, poses, extra, rs)
             if bad[b] < 0:
                 _task_env(b, False, actions, poses, rs, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out)  # fmt: skip
 
 
-@njit(cache=True, parallel=True, error_model="numpy", _nrt=False)
-def _point(
-    active, actions, poses, extra, rs, delay, noise, params, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out, bad
-):  # fmt: skip  # pragma: no cover - compiled
-    for b in prange(poses.shape[0]):
-        if active[b]:
-            point.advance_env(b, actions, poses, rs, delay, noise, params)
-            bad[b] = nonfinite_robot(b, poses, extra, rs)
-            if bad[b] < 0:
-                _task_env(b, False, actions, poses, rs, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out)  # fmt: skip
-
-
-@njit(cache=True, parallel=True, error_model="numpy", _nrt=False)
-def _unicycle_accel(
-    active, actions, poses, extra, rs, delay, noise, params, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out, bad
-):  # fmt: skip  # pragma: no cover - compiled
-    for b in prange(poses.shape[0]):
-        if active[b]:
-            unicycle_accel.advance_env(
-                b, actions, poses, extra, rs, delay, noise, params
-            )
-            bad[b] = nonfinite_robot(b, poses, extra, rs)
-            if bad[b] < 0:
-                _task_env(b, False, actions, poses, rs, obs_noise, geom, obst, tp, template, t, acc, ring, obs, rewards, env_out, agent_out)  # fmt: skip
-
-
-_KERNELS = {
-    unicycle.advance_serial: _unicycle,
-    point.advance_serial: _point,
-    unicycle_accel.advance_serial: _unicycle_accel,
-}
-"""The built-in models' serial dynamics kernels and their fused steps."""
-
-
-def step_kernel(serial_dynamics: Any) -> Any:
-    """The fused ``prange`` step for a dynamics model, or ``None`` (no built-in one).
+def step_code(serial_dynamics: Any) -> int | None:
+    """The code of a dynamics model for the fused ``prange`` step, or ``None``.
 
     Args:
         serial_dynamics: the model's serial kernel (``Dynamics.kernel(False)``).
 
     Returns:
-        An ``njit`` function of the dynamics kernel's arguments, then the task
-        kernel's from the observation noise on (``start`` is false), then ``bad``,
-        an ``int64 (B,)`` array it fills with each active environment's first
-        non-finite robot or ``-1`` (the task is skipped in such an environment).
+        Its code in :data:`formation_env.fused._DYNAMICS` (a built-in model), else
+        ``None``: a registered model's own kernel runs as before.
     """
-    return _KERNELS.get(serial_dynamics)
+    return _DYNAMICS.get(serial_dynamics)
 
 
 class ParallelStepMixin:
@@ -108,8 +80,8 @@ class ParallelStepMixin:
         returns whether it ran. The observation noise is drawn before the launch,
         after the actuation noise, as the separate kernels draw it.
         """
-        step = self._step_kernel
-        if not self._parallel or step is None:
+        code = self._step_code
+        if not self._parallel or code is None:
             return False
         if not PARALLEL_LOCK.acquire(blocking=False):
             return False
@@ -119,7 +91,8 @@ class ParallelStepMixin:
             obs, env_out, agent_out, rewards = fresh
             self._bad[:] = -1
             numba.set_num_threads(self.num_threads)
-            step(
+            _step(
+                code,
                 active, arr, self.poses, self.extra, self._rs, self._delay, noise, self._dyn_params,
                 obs_noise, self._geom, self._obstacles, self._task_params, self._template, self.t,
                 self._acc, self._ring, obs, rewards, env_out, agent_out, self._bad,

@@ -169,7 +169,7 @@ def test_the_one_launch_step_gives_the_separate_kernels_bits(dynamics):
 
     def rollout(parallel: bool) -> list:
         env = FormationCore(10, n_agents=4, max_cycles=8, dynamics=dynamics)
-        assert env._step_kernel is not None  # a built-in model has one
+        assert env._step_code is not None  # a built-in model has one
         env._parallel = parallel
         out = [env.reset(seed=2)[0].copy()]
         for a in actions:
