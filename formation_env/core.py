@@ -431,8 +431,9 @@ class FormationCore(
             self._agent_out[frozen] = previous[2][frozen]
             rewards[frozen] = 0.0
         self._spare = previous
-        done = self._env_out[:, kernel.M_TERMINATED :] != 0.0
-        terminated, truncated = done[:, 0], done[:, 1]
+        # Column by column: a compare over a (B, 2) slice costs numpy twice as much.
+        terminated = self._env_out[:, kernel.M_TERMINATED] != 0.0
+        truncated = self._env_out[:, kernel.M_TRUNCATED] != 0.0
         self._apply_hooks(active, arr, rewards, terminated)
         truncated &= ~terminated
         if due is not None:
@@ -469,12 +470,17 @@ class FormationCore(
         return out
 
     def _run_task(
-        self, active: np.ndarray, start: bool, actions: np.ndarray | None
+        self,
+        active: np.ndarray,
+        start: bool,
+        actions: np.ndarray | None,
+        serial: bool = False,
     ) -> None:
-        """The task kernel over ``active`` (a start or a step)."""
+        """The task kernel over ``active`` (a start or a step); ``serial``: one thread."""
         noise = self._draws(active, 3) if self._noisy_obs else self._no_noise
+        kernels = self._task_kernels
         self._call(
-            self._task_kernels,
+            (kernels[0], kernels[0]) if serial else kernels,
             active, start, self._no_actions if actions is None else actions, self.poses, self._rs,
             noise, self._geom, self._obstacles, self._task_params, self._template, self.t, self._acc, self._ring,
             self._obs, self._rewards, self._env_out, self._agent_out,

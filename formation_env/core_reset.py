@@ -31,6 +31,9 @@ START_ROOM_DRAWS = 256
 START_ROOM_MIN = 0.1
 """Least clear fraction of random starts an env with obstacles is built with."""
 
+SERIAL_START_PAIRS = 4096
+"""Starts of fewer than this many robot pairs (``len(envs) n^2``) run on one thread:
+a ``prange`` launch costs tens of microseconds, the task kernel about 15 ns a pair."""
 _RESET_OPTIONS = ("initial_state", "spawn_radius", "reset_mask")
 _QUIET_OPTIONS = ("options",)
 """Ignored without a warning: PettingZoo's API tests pass ``{"options": 1}`` only to
@@ -296,6 +299,9 @@ class ResetMixin:
             self._obs = self._obs.copy()
             self._env_out = self._env_out.copy()
             self._agent_out = self._agent_out.copy()
-        self._run_task(mask, True, None)
+        # A few new episodes start on one thread: waking the pool for them cost
+        # more than their work (0.13 ms a step at 8192 x 3, about 2 restarts a step).
+        few = len(envs) * self.n_agents**2 < SERIAL_START_PAIRS
+        self._run_task(mask, True, None, serial=few)
         self.episodes.start(mask)
         self._apply_hooks(mask, None, None, None)

@@ -13,6 +13,7 @@ import numpy as np
 
 import formation_env.kernel as kernel
 from formation_env.dynamics._common import R_UNSAFE
+from formation_env.episode_kernel import robot_rates, tail_stats
 from formation_env.metrics import (
     LIVELOCK_ERROR,
     LIVELOCK_SPEED,
@@ -51,6 +52,10 @@ class EpisodeStats:
         self.user = [m for m in self.metrics if m.step is not None]
         B = core.num_envs
         self._user_acc = {m.name: np.zeros(B) for m in self.user}
+        groups: dict[np.dtype, list[str]] = {}
+        for m in self.metrics:
+            groups.setdefault(m.dtype, []).append(m.name)
+        self._groups = list(groups.items())
 
     def start(self, mask: np.ndarray) -> None:
         """New episodes began in the environments ``mask``."""
@@ -82,19 +87,9 @@ class EpisodeStats:
 
     def _tail(
         self, envs: np.ndarray, T: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Mean speed, max and first error over the last ``ceil(0.1 T)`` steps; final error."""
-        ring = self.core._ring[envs]
-        W = ring.shape[1]
-        window = np.maximum(1, np.ceil(TAIL_FRACTION * T).astype(np.int64))
-        window = np.minimum(window, W)
-        lag = (T[:, None] - 1 - np.arange(W)[None, :]) % W
-        recent = np.take_along_axis(ring, lag[..., None], axis=1)
-        keep = np.arange(W)[None, :] < window[:, None]
-        speed = (recent[..., 0] * keep).sum(axis=1) / window
-        errors = np.where(keep, recent[..., 1], -np.inf)
-        first = np.take_along_axis(recent[..., 1], (window - 1)[:, None], axis=1)[:, 0]
-        return speed, errors.max(axis=1), first, recent[:, 0, 1]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Mean speed [m/s], max and first error [m] over the last ``ceil(0.1 T)`` steps."""
+        return tail_stats(self.core._ring, envs, T, TAIL_FRACTION)
 
     def _per_robot(self, envs: np.ndarray) -> dict[str, np.ndarray]:
         """The per-robot rates of GCBF+ (safe, finished, both), mean over robots.
@@ -104,13 +99,12 @@ class EpisodeStats:
         it finished when its own formation error is at most ``0.05 d`` at the end.
         """
         core = self.core
-        safe = core._rs[envs, :, R_UNSAFE] == 0.0
-        finished = core._agent_out[envs, :, 0] <= SUCCESS_TOLERANCE * core.task.d
-        return {
-            "safe_rate": safe.mean(axis=1),
-            "finish_rate": finished.mean(axis=1),
-            "robot_success_rate": (safe & finished).mean(axis=1),
-        }
+        safe, done, both = robot_rates(
+            core._rs[envs, :, R_UNSAFE],
+            core._agent_out[envs, :, 0],
+            SUCCESS_TOLERANCE * core.task.d,
+        )
+        return {"safe_rate": safe, "finish_rate": done, "robot_success_rate": both}
 
     def finish(self, envs: np.ndarray) -> dict[str, np.ndarray]:
         """Metrics of the episodes ending in ``envs``, as ``(num_envs,)`` arrays.
@@ -125,7 +119,7 @@ class EpisodeStats:
         final_error = core._env_out[envs, kernel.M_ERROR]
         collision = acc[:, kernel.A_COLLISION] != 0.0
         success = (final_error <= SUCCESS_TOLERANCE * d) & ~collision
-        speed, tail_max, tail_first, _ = self._tail(envs, T)
+        speed, tail_max, tail_first = self._tail(envs, T)
         trapped = ~success & (speed < TRAPPED_SPEED * u_max)
         # Moving, bounded, and not converging: the tight-triangle rotation.
         livelock = (
@@ -154,11 +148,21 @@ class EpisodeStats:
                 values[f.key] = column != 0.0 if f.kind == "bool" else column
         for m in self.user:
             values[m.name] = self._user_acc[m.name][envs]
-        out = {}
-        for m in self.metrics:
-            full = np.zeros(core.num_envs, dtype=m.dtype)
-            if m.dtype.kind == "f":
-                full[:] = np.nan
-            full[envs] = values[m.name]
-            out[m.name] = full
-        return out
+        return self._spread(envs, values)
+
+    def _spread(
+        self, envs: np.ndarray, values: dict[str, np.ndarray]
+    ) -> dict[str, np.ndarray]:
+        """The metrics as ``(num_envs,)`` arrays: ``values`` at ``envs``, NaN or 0 elsewhere.
+
+        One block per dtype, filled and scattered at once, with one row per metric:
+        one array per metric cost a batch of 8192 teams 0.27 ms at every step that
+        ended an episode, most of it numpy's per-call overhead.
+        """
+        rows: dict[str, np.ndarray] = {}
+        for dtype, names in self._groups:
+            fill = np.nan if dtype.kind == "f" else 0
+            block = np.full((len(names), self.core.num_envs), fill, dtype=dtype)
+            block[:, envs] = [values[name] for name in names]
+            rows.update(zip(names, block, strict=True))
+        return {m.name: rows[m.name] for m in self.metrics}

@@ -180,21 +180,46 @@ def sample_separated_points(
     Returns:
         ``(n, 2)`` points [m].
     """
-    points = np.empty((n, 2))
-    for i in range(n):
+    xs: list[float] = []
+    ys: list[float] = []
+    for _ in range(n):
         for _ in range(tries):
-            r = radius * np.sqrt(rng.random())
+            r = radius * math.sqrt(rng.random())  # sqrt is exact: numpy's bits
             phi = 2.0 * np.pi * rng.random()
-            candidate = (r * np.cos(phi), r * np.sin(phi))
-            if i == 0 or np.min(np.hypot(*(points[:i] - candidate).T)) >= separation:
-                points[i] = candidate
+            x, y = float(r * np.cos(phi)), float(r * np.sin(phi))  # numpy's cos, sin
+            if _clear(xs, ys, x, y, separation):
+                xs.append(x)
+                ys.append(y)
                 break
         else:
             raise ValueError(
                 f"cannot place {n} robots {separation:.3g} m apart in a disc of radius "
                 f"{radius:.3g} m; increase spawn_radius"
             )
-    return points
+    return np.column_stack((xs, ys)) if n else np.empty((0, 2))
+
+
+_SURE = 1e-9
+"""Relative margin on the squared distance beyond which no rounding changes the test."""
+
+
+def _clear(xs: list[float], ys: list[float], x: float, y: float, separation: float) -> bool:
+    """Whether ``(x, y)`` is at least ``separation`` from every point so far.
+
+    The same decisions as ``np.hypot(dx, dy) >= separation`` (the test's definition),
+    at a fraction of its cost for a handful of points: the squared distance decides
+    unless it lies within ``_SURE`` of ``separation**2``, where numpy's ``hypot``
+    does. ``math.hypot`` alone differs from numpy's in the last bit of 0.6 % of
+    distances, so it could move a start.
+    """
+    s2 = separation * separation
+    low, high = s2 * (1.0 - _SURE), s2 * (1.0 + _SURE)
+    for px, py in zip(xs, ys, strict=True):
+        dx, dy = px - x, py - y
+        q = dx * dx + dy * dy
+        if q < low or (q <= high and np.hypot(dx, dy) < separation):
+            return False
+    return True
 
 
 def _poses_from_front_points(

@@ -124,7 +124,9 @@ def team_arrays(
 
     Floats are views of the kernel's arrays; flags come from one comparison.
     """
-    flags = env_out[:, _FLAG_FIRST : _FLAG_LAST + 1] != 0.0
+    # The whole contiguous array, then the columns: a compare over a column slice
+    # costs numpy more than over every column.
+    flags = (env_out != 0.0)[:, _FLAG_FIRST : _FLAG_LAST + 1]
     infos: dict[str, Any] = {}
     for f in TEAM_FIELDS:
         if f.source == "clock":
