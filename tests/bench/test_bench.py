@@ -277,7 +277,7 @@ def test_cli_survives_sigint_and_resumes(tmp_path):
     # disposition, as a terminal's Ctrl-C finds it.
     proc = subprocess.Popen(
         args,
-        env=cli_env(),
+        env={**cli_env(), "PYTHONFAULTHANDLER": "1"},
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
@@ -291,7 +291,14 @@ def test_cli_survives_sigint_and_resumes(tmp_path):
     if proc.poll() is not None:
         pytest.skip("the run finished before it could be interrupted")
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        # Seen once in CI, never reproduced: take every thread's stack with it
+        # (faulthandler prints them on SIGABRT) before failing.
+        proc.send_signal(signal.SIGABRT)
+        _, err = proc.communicate(timeout=30)
+        pytest.fail(f"no exit within 60 s of SIGINT; stderr:\n{err.decode()[-8000:]}")
     assert proc.returncode == 130, err.decode()
     assert b"--resume" in err
     cut = len(read_episodes(episodes))
