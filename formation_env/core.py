@@ -159,6 +159,8 @@ class FormationCore(
         self._seeds: list[int | None] = [None] * self.num_envs
         self._needs_reset = True
         self._spare: tuple[np.ndarray, ...] | None = None
+        # The last final_obs and the rows written into it (all else zeros).
+        self._final_spare: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ set-up
     def _build_constants(self) -> None:
@@ -540,11 +542,12 @@ class FormationCore(
             self.done[envs] = True
         now = self._autoreset.after_step(finished, ended)  # SameStep: the finished
         if now is not None:
-            # The step's own array becomes final_obs: the restart below writes the
-            # new episodes' first observations into a copy of it.
-            result.final_obs = self._obs
+            restarted = np.flatnonzero(now)
+            result.final_obs = self._final_obs(restarted)
             result.t = t.copy()  # the reset below zeroes the clocks of envs
-            self._restart(np.flatnonzero(now))
+            # Nothing outside holds this step's observations yet: the new episodes'
+            # first ones go into them (the infos' arrays are copied, as handed out).
+            self._restart(restarted, obs_in_place=True)
             result.obs = self._obs
         if due is not None:
             # NextStep: the environments that ended last step report their first
@@ -560,14 +563,38 @@ class FormationCore(
             rewards[due] = 0.0
         return result
 
-    def _restart(self, envs: np.ndarray, handed_out: bool = True) -> None:
+    def _restart(
+        self, envs: np.ndarray, handed_out: bool = True, obs_in_place: bool = False
+    ) -> None:
         """Autoreset: new episodes in ``envs``, from their own generators.
 
         ``handed_out``: whether the current output arrays may be held outside (then
-        the new episodes' first instant goes into copies of them).
+        the new episodes' first instant goes into copies of them); ``obs_in_place``:
+        but the observations are not (see :meth:`_begin`).
         """
         starts = self._sample_starts(envs, None, None, self.rngs)
-        self._begin(envs, starts, handed_out)
+        self._begin(envs, starts, handed_out, obs_in_place)
+
+    def _final_obs(self, envs: np.ndarray) -> np.ndarray:
+        """``final_obs`` of a same-step autoreset: the rows ``envs``, zeros elsewhere.
+
+        The rows of the environments that did not finish are zeros, as in
+        ``final_info`` (Gymnasium's masked entries), not a second copy of the
+        returned observations: a dense copy cost 8192 teams of ten 1.3-1.8 ms at
+        every step that ended an episode (22 MB once more), and a fresh zero array
+        0.6-0.8 ms. The last one is reused once nothing outside holds it (as the
+        step's outputs are, :meth:`_outputs`): only its written rows are cleared.
+        """
+        obs = self._obs
+        spare, self._final_spare = self._final_spare, None
+        # Held only by `spare`, the name `out` and getrefcount's argument.
+        if spare is not None and sys.getrefcount(out := spare[0]) <= 3:
+            out[spare[1]] = 0.0
+        else:
+            out = np.zeros(obs.shape, dtype=obs.dtype)
+        out[envs] = obs[envs]
+        self._final_spare = (out, envs)
+        return out
 
     def _restart_all(self) -> StepResult:
         """NextStep with every environment due: they all start over, no physics."""

@@ -275,13 +275,19 @@ class ResetMixin:
             )
 
     def _begin(
-        self, envs: np.ndarray, starts: np.ndarray, handed_out: bool = True
+        self,
+        envs: np.ndarray,
+        starts: np.ndarray,
+        handed_out: bool = True,
+        obs_in_place: bool = False,
     ) -> None:
         """Put new episodes into ``envs`` and evaluate their first instant.
 
         ``handed_out``: whether the current output arrays may be held outside (a
-        reset's, an autoreset's ``final_obs``); then the first instant is written
-        into copies of them, else (the arrays of a step not yet returned) in place.
+        reset's, a step's infos); then the first instant is written into copies of
+        them, else (the arrays of a step not yet returned) in place.
+        ``obs_in_place``: the observations are written in place all the same (a
+        same-step autoreset: its infos are handed out, its observations not yet).
         """
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[envs] = True
@@ -296,7 +302,8 @@ class ResetMixin:
         rs[envs, :, R_U : R_U + 2] = 0.0
         rs[envs, :, R_APPLIED : R_APPLIED + 4] = 0.0
         if handed_out:
-            self._obs = self._obs.copy()
+            if not obs_in_place:
+                self._obs = self._obs.copy()
             self._env_out = self._env_out.copy()
             self._agent_out = self._agent_out.copy()
         # A few new episodes start on one thread: waking the pool for them cost

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from formation_env.formation import FormationSpec
+from formation_env.sampling import sample_separated_points
 
 __all__ = [
     "Scenario",
@@ -157,69 +158,6 @@ def check_start_room(n: int, d: float, radius: float) -> None:
             f"of radius {radius:.3g} m; pass spawn_radius of at least {need:.3g} m "
             f"(more leaves room for random starts) or a smaller d"
         )
-
-
-def sample_separated_points(
-    rng: np.random.Generator,
-    n: int,
-    radius: float,
-    separation: float,
-    tries: int = 2000,
-) -> np.ndarray:
-    """Draw ``n`` points uniformly in a disc, pairwise at least ``separation`` apart.
-
-    Sequential rejection sampling; deterministic for a given generator state.
-
-    Args:
-        rng: the env's generator.
-        n: number of points.
-        radius: disc radius [m].
-        separation: minimum pairwise distance [m].
-        tries: attempts per point before giving up.
-
-    Returns:
-        ``(n, 2)`` points [m].
-    """
-    xs: list[float] = []
-    ys: list[float] = []
-    for _ in range(n):
-        for _ in range(tries):
-            r = radius * math.sqrt(rng.random())  # sqrt is exact: numpy's bits
-            phi = 2.0 * np.pi * rng.random()
-            x, y = float(r * np.cos(phi)), float(r * np.sin(phi))  # numpy's cos, sin
-            if _clear(xs, ys, x, y, separation):
-                xs.append(x)
-                ys.append(y)
-                break
-        else:
-            raise ValueError(
-                f"cannot place {n} robots {separation:.3g} m apart in a disc of radius "
-                f"{radius:.3g} m; increase spawn_radius"
-            )
-    return np.column_stack((xs, ys)) if n else np.empty((0, 2))
-
-
-_SURE = 1e-9
-"""Relative margin on the squared distance beyond which no rounding changes the test."""
-
-
-def _clear(xs: list[float], ys: list[float], x: float, y: float, separation: float) -> bool:
-    """Whether ``(x, y)`` is at least ``separation`` from every point so far.
-
-    The same decisions as ``np.hypot(dx, dy) >= separation`` (the test's definition),
-    at a fraction of its cost for a handful of points: the squared distance decides
-    unless it lies within ``_SURE`` of ``separation**2``, where numpy's ``hypot``
-    does. ``math.hypot`` alone differs from numpy's in the last bit of 0.6 % of
-    distances, so it could move a start.
-    """
-    s2 = separation * separation
-    low, high = s2 * (1.0 - _SURE), s2 * (1.0 + _SURE)
-    for px, py in zip(xs, ys, strict=True):
-        dx, dy = px - x, py - y
-        q = dx * dx + dy * dy
-        if q < low or (q <= high and np.hypot(dx, dy) < separation):
-            return False
-    return True
 
 
 def _poses_from_front_points(
