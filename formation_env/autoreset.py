@@ -173,8 +173,9 @@ def core_final(
 ) -> dict[str, Any]:
     """The batched core's ``final_*`` entries of a same-step autoreset.
 
-    ``final_obs`` is the ending step's ``(B, n, obs_dim)`` observations (an array of
-    its own: the returned observations are another), ``_final`` the finished mask and
+    ``final_obs`` is a ``(B, n, obs_dim)`` array holding the ending step's
+    observations of the finished environments and zeros elsewhere (the returned
+    observations are another array), ``_final`` the finished mask and
     ``final_info`` copies of the step's info arrays and of ``_final`` (the core's step
     infos are the ending instant's, as SB3 reads them), with ``final_obs`` itself:
     copying the largest array of the step as well cost a batch of 8192 teams of ten
