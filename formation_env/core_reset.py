@@ -11,6 +11,7 @@ for starts, and :meth:`ResetMixin._begin`, which puts new episodes into environm
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any
 
 import numpy as np
@@ -273,6 +274,39 @@ class ResetMixin:
                 f"shrink the obstacles near the start disc, or pass a larger "
                 f"spawn_radius"
             )
+
+    def _restart(
+        self, envs: np.ndarray, handed_out: bool = True, obs_in_place: bool = False
+    ) -> None:
+        """Autoreset: new episodes in ``envs``, from their own generators.
+
+        ``handed_out``: whether the current output arrays may be held outside (then
+        the new episodes' first instant goes into copies of them); ``obs_in_place``:
+        but the observations are not (see :meth:`_begin`).
+        """
+        starts = self._sample_starts(envs, None, None, self.rngs)
+        self._begin(envs, starts, handed_out, obs_in_place)
+
+    def _final_obs(self, envs: np.ndarray) -> np.ndarray:
+        """``final_obs`` of a same-step autoreset: the rows ``envs``, zeros elsewhere.
+
+        The rows of the environments that did not finish are zeros, as in
+        ``final_info`` (Gymnasium's masked entries), not a second copy of the
+        returned observations: a dense copy cost 8192 teams of ten 1.3-1.8 ms at
+        every step that ended an episode (22 MB once more), and a fresh zero array
+        0.6-0.8 ms. The last one is reused once nothing outside holds it (as the
+        step's outputs are, :meth:`_outputs`): only its written rows are cleared.
+        """
+        obs = self._obs
+        spare, self._final_spare = self._final_spare, None
+        # Held only by `spare`, the name `out` and getrefcount's argument.
+        if spare is not None and sys.getrefcount(out := spare[0]) <= 3:
+            out[spare[1]] = 0.0
+        else:
+            out = np.zeros(obs.shape, dtype=obs.dtype)
+        out[envs] = obs[envs]
+        self._final_spare = (out, envs)
+        return out
 
     def _begin(
         self,
