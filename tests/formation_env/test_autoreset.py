@@ -79,6 +79,27 @@ def test_next_step_resets_on_the_step_after_the_end():
     assert (infos["time_s"] == 0.0).all()
 
 
+def test_same_step_final_obs_holds_the_finished_rows_and_is_never_reused_while_held():
+    # Episodes of different lengths end at different steps (some collide).
+    env = formation_env.vector_env(16, n_agents=3, max_cycles=7)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    kept = []
+    for _ in range(40):
+        obs, *_, infos = env.step(rng.uniform(-1, 1, (16, 3, 2)))
+        if "final_obs" not in infos:
+            continue
+        final, done = infos["final_obs"], infos["_final"]
+        assert final.shape == obs.shape and final is infos["final_info"]["final_obs"]
+        assert (final[~done] == 0.0).all() and (final[done] != 0.0).any()
+        if len(kept) < 3:  # held by the caller: a later step must not touch it
+            kept.append((final, final.copy()))
+        del final, infos
+    assert len(kept) == 3
+    for held, snapshot in kept:
+        np.testing.assert_array_equal(held, snapshot)
+
+
 def test_vector_env_same_step_keeps_the_terminal_observation_in_final_obs():
     env = formation_env.vector_env(3, scenario="pair", max_cycles=4)
     env.reset(seed=5)
