@@ -42,7 +42,10 @@ from numba import njit
 
 from formation_env._columns import Columns
 from formation_env.dynamics import point, unicycle, unicycle_accel
+from formation_env.dynamics._common import R_ALPHA
 from formation_env.kernel import (
+    M_ERROR,
+    M_MIN_DISTANCE,
     M_TERMINATED,
     M_TRUNCATED,
     SERIAL,
@@ -57,6 +60,7 @@ __all__ = [
     "LAW_FALLBACK",
     "CompiledStepsMixin",
     "env_step",
+    "trace_buffers",
 ]
 
 CONTINUE = 0
@@ -99,6 +103,7 @@ E_OBS = _e()  # (B, n, obs_dim) float32: the observations, updated each step
 E_REWARDS = _e()
 E_ENV_OUT = _e()
 E_AGENT_OUT = _e()
+E_TRACE = _e()  # the trace samples the loop writes (trace_buffers; slot -1: none)
 
 
 @njit(**SERIAL)
@@ -130,12 +135,71 @@ def env_step(env):  # pragma: no cover - compiled
         env[E_TP], env[E_TEMPLATE], env[E_T], env[E_ACC], env[E_RING], env[E_OBS],
         env[E_REWARDS], env_out, env[E_AGENT_OUT],
     )  # fmt: skip
+    _trace_samples(active, env[E_T], poses, rs, env_out, env[E_TRACE])
     for b in range(active.shape[0]):
         if active[b] and (
             env_out[b, M_TERMINATED] != 0.0 or env_out[b, M_TRUNCATED] != 0.0
         ):
             return ENDED, -1
     return CONTINUE, -1
+
+
+@njit(**SERIAL)
+def _trace_samples(active, t, poses, rs, env_out, trace):  # pragma: no cover - compiled
+    """A sample of each traced running environment due one (``t % stride == 0``).
+
+    The instant a Python step's trace takes (:mod:`formation_env.trace`): the poses
+    (their first ``P`` columns), the front points, the formation error and the least
+    distance, copied bit for bit. An episode that ended on this step is left to
+    Python, which samples every ending.
+    """
+    slot, stride, counts, times, pose_buf, front_buf, err_buf, mind_buf = trace
+    for b in range(active.shape[0]):
+        k = slot[b]
+        if k < 0 or not active[b] or t[b] % stride != 0:
+            continue
+        if env_out[b, M_TERMINATED] != 0.0 or env_out[b, M_TRUNCATED] != 0.0:
+            continue
+        c = counts[k]
+        times[k, c] = t[b]
+        for i in range(poses.shape[1]):
+            for j in range(pose_buf.shape[3]):
+                pose_buf[k, c, i, j] = poses[b, i, j]
+            front_buf[k, c, i, 0] = rs[b, i, R_ALPHA]
+            front_buf[k, c, i, 1] = rs[b, i, R_ALPHA + 1]
+        err_buf[k, c] = env_out[b, M_ERROR]
+        mind_buf[k, c] = env_out[b, M_MIN_DISTANCE]
+        counts[k] = c + 1
+
+
+def trace_buffers(
+    num_envs: int, n: int, pose_dim: int, slots: int, capacity: int, stride: int
+) -> tuple:
+    """Empty buffers for :func:`env_step`'s trace samples (``E_TRACE``).
+
+    Args:
+        num_envs: environments of the core (``B``).
+        n: robots per environment.
+        pose_dim: pose columns kept (3, or 2 for point robots).
+        slots: traced environments at most (their slots ``0 .. slots - 1``).
+        capacity: samples per slot and loop call.
+        stride: steps between samples [steps].
+
+    Returns:
+        ``(slot, stride, counts, times, poses, front_points, error, min_distance)``;
+        ``slot[b] = -1`` for every environment (set the traced ones' slots).
+    """
+    slots, capacity = max(1, slots), max(1, capacity)
+    return (
+        np.full(num_envs, -1, np.int64),
+        np.int64(max(1, stride)),
+        np.zeros(slots, np.int64),
+        np.zeros((slots, capacity), np.int64),
+        np.zeros((slots, capacity, n, pose_dim)),
+        np.zeros((slots, capacity, n, 2)),
+        np.zeros((slots, capacity)),
+        np.zeros((slots, capacity)),
+    )
 
 
 class CompiledStepsMixin:
@@ -158,7 +222,7 @@ class CompiledStepsMixin:
         return None
 
     def compiled_step(
-        self, loop: Any, law: Any, max_steps: int
+        self, loop: Any, law: Any, max_steps: int, trace: tuple | None = None
     ) -> tuple[int, tuple | None]:
         """Up to ``max_steps`` steps of a compiled controller loop (module docstring).
 
@@ -166,6 +230,9 @@ class CompiledStepsMixin:
             loop: the controller's ``njit`` loop.
             law: its tuple of arrays and constants.
             max_steps: steps at most (>= 1).
+            trace: :func:`trace_buffers` to write the traced environments' samples
+                into (their ``counts`` set to 0 first; the caller sizes
+                ``max_steps`` so that no slot overflows), or ``None``.
 
         Returns:
             ``(steps, result)``: the steps taken and what :meth:`step` returned after
@@ -200,21 +267,25 @@ class CompiledStepsMixin:
         self._spare = previous
         if getattr(self, "_loop_actions", None) is None:
             self._loop_actions = np.zeros((self.num_envs, self.n_agents, 2))
-        steps, code, bad = loop(int(max_steps), law, self._loop_env(active))
+        if trace is None:
+            if getattr(self, "_no_trace", None) is None:
+                self._no_trace = trace_buffers(self.num_envs, self.n_agents, 1, 1, 1, 1)
+            trace = self._no_trace
+        steps, code, bad = loop(int(max_steps), law, self._loop_env(active, trace))
         if code == BAD_STATE:
             self._refuse_nonfinite(bad)
         if steps == 0:
             return 0, None
         return steps, self._public(self._loop_result(active))
 
-    def _loop_env(self, active: np.ndarray) -> tuple:
+    def _loop_env(self, active: np.ndarray, trace: tuple) -> tuple:
         """The ``env`` tuple of the loop (``E_*`` order)."""
         return (
             active, self._loop_actions, self.poses, self.extra, self._rs, self._delay,
             self._no_noise, self._dyn_params, _DYNAMICS[self._dyn_kernels[0]],
             self._no_noise, self._geom, self._obstacles, self._task_params,
             self._template, self.t, self._acc, self._ring, self._obs, self._rewards,
-            self._env_out, self._agent_out,
+            self._env_out, self._agent_out, trace,
         )  # fmt: skip
 
     def _loop_result(self, active: np.ndarray) -> Any:

@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from formation_env.trace import NO_LIMIT, Trace
+
 __all__ = [
     "Episode",
     "rollout",
@@ -64,64 +66,6 @@ class Episode:
     metrics: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
     trajectory: dict[str, np.ndarray] | None = None
-
-
-class _Trace:
-    """Samples of the traced environments, every ``stride`` steps and at the end."""
-
-    def __init__(self, envs: Iterable[int], stride: int, commands: bool) -> None:
-        self.envs = sorted(set(int(b) for b in envs))
-        self.stride = max(1, int(stride))
-        self.commands = commands
-        self.samples: dict[int, dict[str, list]] = {
-            b: {} for b in self.envs
-        }  # fmt: skip
-
-    def sample(self, env: Any, infos: dict, finished: np.ndarray | None) -> None:
-        if not self.envs:
-            return
-        state, applied = None, None
-        for b in self.envs:
-            steps = int(env.t[b])
-            ended = finished is not None and bool(finished[b])
-            if not (ended or (not env.done[b] and steps % self.stride == 0)):
-                continue
-            store = self.samples[b]
-            if store.get("time_s") and store["time_s"][-1] == steps * env.task.dt:
-                continue
-            if state is None:
-                state, front = env.state(), env.front_points
-                applied = env.applied if self.commands else None
-            row = {
-                "time_s": steps * env.task.dt,
-                "poses": state[b].copy(),
-                "front_points": front[b].copy(),
-                "formation_error": float(infos["formation_error"][b]),
-                "min_distance": float(infos["min_distance"][b]),
-            }
-            if applied is not None:
-                row.update({k: v[b] for k, v in applied.items()})
-            for key, value in row.items():
-                store.setdefault(key, []).append(value)
-
-    def horizon(self, env: Any) -> int:
-        """Steps until a running traced environment is due a sample (large if none)."""
-        due = [
-            self.stride - int(env.t[b]) % self.stride for b in self.envs if not env.done[b]
-        ]
-        return min(due, default=_NO_LIMIT)
-
-    def arrays(self, b: int) -> dict[str, np.ndarray] | None:
-        if b not in self.samples:
-            return None
-        return {k: np.asarray(v) for k, v in self.samples[b].items()}
-
-    def restart(self, b: int, traced: bool) -> None:
-        """Environment ``b`` starts a new episode: trace it from scratch, or not."""
-        self.samples.pop(b, None)
-        if traced:
-            self.samples[b] = {}
-        self.envs = sorted(self.samples)
 
 
 def batch_policy(controller: Any, env: Any) -> Callable[[np.ndarray], np.ndarray]:
@@ -170,7 +114,7 @@ def _close(
     finished: np.ndarray,
     infos: dict,
     wall: np.ndarray,
-    tracer: _Trace,
+    tracer: Trace,
     on_episode: Callable[[Episode], None] | None,
 ) -> None:
     """Fill in the episodes that ended on this step and report them."""
@@ -208,7 +152,6 @@ def _step(
     return obs, infos
 
 
-_NO_LIMIT = 1 << 30
 """Steps of one compiled call when nothing else bounds it (episodes end first)."""
 
 
@@ -232,19 +175,24 @@ def _advance(
     fused: tuple[Any, tuple] | None,
     obs: np.ndarray,
     wall: np.ndarray,
-    limit: int,
+    tracer: Trace,
+    limit: int = NO_LIMIT,
 ) -> tuple[np.ndarray, dict, int]:
     """One step, or with ``fused`` up to ``limit`` steps in one compiled call.
 
     Returns the last step's observations and infos and the steps taken. The fused
     call stops at the first step that ends an episode, so the episodes and their
-    time shares are those of single steps; a step the law hands back
+    time shares are those of single steps, and it writes the traced environments'
+    samples on the way (:meth:`Trace.loop_buffers`); a step the law hands back
     (``formation_env.fused.LAW_FALLBACK``) is taken by :func:`_step`.
     """
     if fused is not None:
         active = ~env.done
+        limit = min(tracer.horizon(env), limit)
         start = time.perf_counter()
-        steps, out = env.compiled_step(*fused, limit)
+        buffers = tracer.loop_buffers(env)
+        steps, out = env.compiled_step(*fused, limit, buffers)
+        tracer.flush(env, buffers)
         if out is not None:
             wall[active] += (time.perf_counter() - start) / np.count_nonzero(active)
             return out[0], out[4], steps
@@ -373,7 +321,7 @@ def rollout_seeds(
             f"for one environment depend on that environment alone"
         )
     queue = _Queue(seeds, B, set(range(len(seeds))) if trace is True else set(trace))
-    tracer = _Trace([b for b in range(B) if b in queue.traced], stride, commands)
+    tracer = Trace([b for b in range(B) if b in queue.traced], stride, commands)
     act = batch_policy(controller, env)
     if hasattr(controller, "reset"):
         controller.reset(seed=seeds[0])
@@ -382,8 +330,7 @@ def rollout_seeds(
     wall = np.zeros(B)
     fused = _compiled(controller, env)
     while not env.done.all():
-        limit = tracer.horizon(env) if fused is not None else 1
-        obs, infos, _ = _advance(env, act, fused, obs, wall, limit)
+        obs, infos, _ = _advance(env, act, fused, obs, wall, tracer)
         finished = infos.get("_formation_episode")
         tracer.sample(env, infos, finished)
         if finished is None:
@@ -443,7 +390,7 @@ def rollout(
     _check_frozen(env)
     B = env.num_envs
     traced = range(B) if trace is True else (trace or ())
-    tracer = _Trace(traced, stride, commands)
+    tracer = Trace(traced, stride, commands)
     act = batch_policy(controller, env)
     if hasattr(controller, "reset"):
         controller.reset(seed=seed)
@@ -458,10 +405,8 @@ def rollout(
     # Frames for videos need every step in Python.
     fused = _compiled(controller, env) if on_step is None else None
     while not env.done.all() and (max_steps is None or steps < max_steps):
-        limit = tracer.horizon(env) if fused is not None else 1
-        if max_steps is not None:
-            limit = min(limit, max_steps - steps)
-        obs, infos, taken = _advance(env, act, fused, obs, wall, limit)
+        limit = NO_LIMIT if max_steps is None else max_steps - steps
+        obs, infos, taken = _advance(env, act, fused, obs, wall, tracer, limit)
         steps += taken
         finished = infos.get("_formation_episode")
         tracer.sample(env, infos, finished)

@@ -15,8 +15,10 @@ rows, the table and the plots with no change here.
   as ``time_to_formation_s``.
 
 ``steps_per_s`` is the row's environment steps (one team, one ``dt``, controller
-included) per second of stepping time of one worker. Rows are built from the records
-sorted by episode, so they do not depend on the order episodes arrived in.
+included) per second of stepping time of one worker, after the worker's untimed
+warm-up episode of a compiled controller (:mod:`formation_env.bench.runner`). Rows
+are built from the records sorted by episode, so they do not depend on the order
+episodes arrived in.
 """
 
 from __future__ import annotations

@@ -200,6 +200,38 @@ def default_batch_size(n_agents: int, controller: Any) -> int:
     return max(1, min(MAX_DEFAULT_BATCH, ROBOTS_PER_STEP // int(n_agents)))
 
 
+_WARMED: set[str] = set()
+"""The ``(controller, params, scenario, env)`` keys this process has warmed."""
+
+
+def _warm_up(chunk: Chunk, env: Any, controller: Any) -> None:
+    """A two-step untimed episode of a compiled controller, once a process and row kind.
+
+    The first call of the fused loop (:mod:`formation_env.fused`) and of the
+    episode-end kernels loads their machine code from numba's cache: 30-50 ms per
+    process, measured on ``triangle``, against about 40 ms for all 64 000 steps of a
+    32-episode row. Counted in the first chunk's stepping time, that load would halve
+    the row's ``steps_per_s``. The episode runs on a one-environment copy with its
+    own controller and ``max_cycles=2``, so the chunk's episodes and records are
+    untouched.
+    """
+    import formation_env
+    from formation_env.policy import load_controller
+    from formation_env.rollout import _compiled, rollout
+
+    if _compiled(controller, env) is None:
+        return  # Python steps: nothing is loaded on first use that a step would not
+    key = repr((chunk.target, sorted(chunk.params.items()), chunk.scenario,
+                sorted(chunk.env.items())))  # fmt: skip
+    if key in _WARMED:
+        return
+    # Two steps are enough: the truncated episode's end loads the episode kernels.
+    short = {**chunk.env, "max_cycles": 2}
+    one = formation_env.vector_env(1, autoreset=False, scenario=chunk.scenario, **short)
+    rollout(load_controller(chunk.target, one, **chunk.params), one, chunk.seed)
+    _WARMED.add(key)
+
+
 class _EmitFailed(Exception):
     """The receiver of the messages failed: its error, not the controller's."""
 
@@ -322,6 +354,8 @@ def run_chunk(chunk: Chunk, emit: Callable[[Message], None]) -> None:
             **chunk.env,
         )
         controller = load_controller(chunk.target, env, **chunk.params)
+        if wanted:
+            _warm_up(chunk, env, controller)
         if wanted and refills(controller):
             _run_refilled(chunk, env, controller, wanted, send)
         elif wanted:

@@ -67,6 +67,24 @@ def test_fixed_batches_with_commands_and_a_step_cap_are_those_of_python_steps():
     assert any(not e.metrics for e in compiled)  # the cap stopped some
 
 
+@pytest.mark.parametrize(
+    "kwargs", [{"scenario": "square"}, {"n_agents": 3, "dynamics": "point"}]
+)
+def test_traces_the_loop_writes_are_those_of_python_steps(kwargs):
+    """Samples written in the fused loop, many per call (stride 2, 900 steps)."""
+    runs = []
+    for compiled in (True, False):
+        env = formation_env.vector_env(3, autoreset=False, max_cycles=900, **kwargs)
+        if not compiled:
+            env.compiled_reason = lambda: "off for the comparison"
+        runs.append(
+            rollout(load_controller("vector_field", env), env, 8, trace=True, stride=2)
+        )
+    for a, b in zip(*runs, strict=True):
+        _same_episode(a, b)
+        assert len(a.trajectory["time_s"]) == 900 // 2 + 1
+
+
 def test_the_laws_offer_the_loop_and_a_changed_subclass_does_not():
     env = formation_env.vector_env(2, autoreset=False, scenario="triangle")
     for name in ("vector_field", "khatib", "cbf", "vector_field_normalised"):

@@ -220,3 +220,36 @@ def test_a_shield_refills_only_when_its_inner_controller_does():
 
     assert not refills(ShieldController(env, Fixed()))
     assert refills(ShieldController(env, "vector_field"))
+
+
+def test_the_warm_up_runs_once_per_row_kind_and_changes_no_record(monkeypatch):
+    """A compiled controller's first chunk in a process runs one untimed episode first.
+
+    It loads the fused loop's machine code outside the chunk's stepping time; the
+    chunk's records are those of a process that had already run the row.
+    """
+    import formation_env.rollout as rollout_module
+    from formation_env.bench import runner
+
+    monkeypatch.setattr(runner, "_WARMED", set())
+    calls = []
+    real = rollout_module.rollout
+
+    def counted(controller, env, *args, **kwargs):
+        calls.append(env.num_envs)
+        return real(controller, env, *args, **kwargs)
+
+    monkeypatch.setattr(rollout_module, "rollout", counted)
+    chunk = _chunk("vector_field", "triangle", 0, 4, 2, trace=[1])
+    first, first_traces = _records(chunk)
+    assert calls == [1], "one warm-up episode, on a one-environment copy"
+    again, again_traces = _records(chunk)
+    assert calls == [1], "the second chunk of the row kind is not warmed again"
+    assert first == again
+    for key, value in first_traces[1].items():
+        assert np.array_equal(value, again_traces[1][key]), key
+    _records(_chunk("vector_field", "pair", 0, 2, 2))
+    assert calls == [1, 1], "another scenario is another row kind"
+    _records(_chunk("shield:vector_field", "pair", 0, 2, 2))
+    _records(_chunk("vector_field", "corridor", 0, 1, 1))  # obstacles: Python steps
+    assert calls == [1, 1], "a controller without a compiled loop is not warmed"
