@@ -74,8 +74,15 @@ def clip_unit(a: float) -> float:
 
 @njit(cache=True, inline="always", error_model="numpy")
 def wrap(theta: float) -> float:
-    """Wrap an angle to ``[-pi, pi)`` [rad] (Python's float modulo, as numpy's)."""
-    return (theta + math.pi) % _TWO_PI - math.pi
+    """Wrap an angle to ``[-pi, pi)`` [rad] (Python's float modulo, as numpy's).
+
+    ``a % 2 pi`` is ``a`` itself, bit for bit, for ``0 <= a < 2 pi``: the usual
+    heading skips the modulo's libm call (about 10 % of a unicycle step's kernel).
+    """
+    a = theta + math.pi
+    if not (0.0 <= a < _TWO_PI):  # NaN included: the modulo keeps it NaN
+        a = a % _TWO_PI
+    return a - math.pi
 
 
 @njit(cache=True, inline="always", error_model="numpy")

@@ -115,3 +115,31 @@ def test_default_limit_does_not_saturate_any_front_point_action():
     u = np.repeat(corners[None], len(theta), 0)
     vw = kin.front_point_velocity_to_unicycle(u, theta[:, None], 0.028)
     assert np.abs(kin.wheel_speeds(vw, 0.022, 0.0712)).max() < 10.5
+
+
+def test_the_compiled_wrap_is_the_float_modulo_bit_for_bit():
+    """``wrap`` skips the modulo inside ``[-pi, pi)``: the same bits as numpy's form."""
+    import math
+
+    from numba import njit
+
+    from formation_env.dynamics._common import wrap
+
+    @njit(cache=False)
+    def wrap_all(values, out):
+        for k in range(values.size):
+            out[k] = wrap(values[k])
+
+    rng = np.random.default_rng(5)
+    special = [0.0, -0.0, 1e-300, -1e-300, 1e-20, -1e-20, math.pi, -math.pi,
+               np.nextafter(math.pi, 0), np.nextafter(-math.pi, 0),
+               np.nextafter(-math.pi, -4), 2 * math.pi, -2 * math.pi, 7.0, -7.0,
+               1e300, -1e300, np.inf, -np.inf, np.nan]  # fmt: skip
+    values = np.concatenate([rng.uniform(-10, 10, 20_000), special])
+    out = np.empty_like(values)
+    wrap_all(values, out)
+    with np.errstate(invalid="ignore"):  # inf % 2 pi is NaN
+        reference = (values + math.pi) % (2 * math.pi) - math.pi
+    finite = np.isfinite(reference)
+    assert np.array_equal(out[finite].view(np.int64), reference[finite].view(np.int64))
+    assert np.isnan(out[~finite]).all() and (~finite).sum() == 3
