@@ -384,7 +384,8 @@ class FormationCore(
     def _step_valid(self, arr: np.ndarray) -> StepResult:
         """:meth:`step_result` for actions :meth:`validate_actions` returned."""
         due = self._autoreset.before_step()  # NextStep: these start over instead
-        full = not self.done.any()
+        # np.count_nonzero, not .any(): 0.4 against 1.3-2.7 µs on a small array.
+        full = np.count_nonzero(self.done) == 0
         active = self._all if full else ~self.done
         if not full and not active.any() and due is None:
             raise RuntimeError(
@@ -534,7 +535,7 @@ class FormationCore(
         result = StepResult(
             self._obs, rewards, terminated, truncated, env_out, agent_out, t, user
         )
-        ended = bool(finished.any())
+        ended = np.count_nonzero(finished) > 0  # as in _step_valid
         if ended:
             envs = np.flatnonzero(finished)
             result.episode = self.episodes.finish(envs)

@@ -141,23 +141,43 @@ def team_arrays(
     return infos
 
 
-_NUMBER_PLAN = tuple(
-    (f.key, f.column, {"clock": 0, "bool": 1}.get(f.source, 1 if f.kind == "bool" else 2))
-    for f in TEAM_FIELDS
-)  # (key, column, 0 clock / 1 flag / 2 float): resolved once, read every step
+def _team_numbers_function() -> Any:
+    """``team_numbers(env_row, steps, dt)``, written out for :data:`TEAM_FIELDS`.
+
+    Generated from the table as :func:`robot_infos` is: a loop over the fields cost
+    about 2 µs of a 40 µs single-team step.
+    """
+    sets = "".join(
+        f"        {f.key!r}: "
+        + (
+            "steps * dt"
+            if f.source == "clock"
+            else f"env_row[{f.column}]" + (" != 0.0" if f.kind == "bool" else "")
+        )
+        + ",\n"
+        for f in TEAM_FIELDS
+    )
+    source = (
+        "def team_numbers(env_row, steps, dt):\n"
+        "    return {\n" + sets + "    }\n"
+    )
+    namespace: dict[str, Any] = {}
+    exec(compile(source, "<formation_env.schema.team_numbers>", "exec"), namespace)
+    return namespace["team_numbers"]
 
 
-def team_numbers(env_row: list[float], steps: int, dt: float) -> dict[str, Any]:
-    """One team's instant as Python numbers, from its ``env_out`` row (a list)."""
-    out: dict[str, Any] = {}
-    for key, column, how in _NUMBER_PLAN:
-        if how == 2:
-            out[key] = env_row[column]
-        elif how == 1:
-            out[key] = env_row[column] != 0.0
-        else:
-            out[key] = steps * dt
-    return out
+team_numbers = _team_numbers_function()
+team_numbers.__doc__ = """One team's instant as Python numbers, from its ``env_out`` row (a list).
+
+Args:
+    env_row: ``env_out[b].tolist()``.
+    steps: the team's clock [steps].
+    dt: the step [s] (``time_s = steps * dt``).
+
+Returns:
+    ``{key: value}`` for :data:`TEAM_FIELDS`, in their order: floats, and bools for
+    the flags.
+"""
 
 
 _AGENT_KEYS_FLAGS = tuple((f.key, f.column, f.kind == "bool") for f in AGENT_FIELDS)

@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -116,6 +117,7 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
             a: robot_action_space(self.task) for a in self.possible_agents
         }
         self._action_shape = action_shape(self.task)
+        self._continuous = self.task.continuous_actions
         self._prechecked = False  # FormationAECEnv's step: the actions are checked
         self._agent_set = frozenset(self.possible_agents)
         width = 2 if self.task.dynamics == "point" else 3
@@ -191,11 +193,12 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
         if joint is None or joint.shape != (len(agents), *self._action_shape):
             for agent in agents:
                 _check_agent_action(agent, actions[agent], self._action_shape)
-        if self._prechecked:
-            # The AEC env checked each robot's action as it arrived: no second check.
+        if self._prechecked or self._finite(joint):
+            # The AEC env checked each robot's action as it arrived, or the joint
+            # array is of real, finite numbers and of the right shape: no second check.
             result = self._core.step_checked(joint[None])
         else:
-            result = self._core.step_result(joint[None])  # the one check
+            result = self._core.step_result(joint[None])  # the check that names the robot
         obs_d = self._split(result.obs[0])
         rew_d = dict(zip(agents, result.rewards[0].tolist(), strict=True))
         done_term = bool(result.terminated[0])
@@ -209,6 +212,11 @@ class FormationParallelEnv(SingleTeamShell, ParallelEnv):  # noqa: D101 (docstri
         if self.render_mode == "human":
             self.render()
         return obs_d, rew_d, term_d, trunc_d, info_d
+
+    def _finite(self, joint: np.ndarray) -> bool:
+        """Continuous actions, all finite (a sum over Python floats: a tiny array)."""
+        # An overflowing sum of finite values only sends the step to the full check.
+        return self._continuous and math.isfinite(sum(joint.ravel().tolist()))
 
     def _split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         return dict(zip(self.possible_agents, obs, strict=True))

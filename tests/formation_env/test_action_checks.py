@@ -60,3 +60,28 @@ def test_a_bad_action_is_refused_on_each_path_and_changes_nothing(bad):
         aec.step(bad)
     aec.step(np.zeros(2))  # the same robot acts again
     assert aec.agent_selection == "robot_2"
+
+
+@pytest.mark.parametrize(
+    "bad", [[np.inf, 0.0], [0.0, -np.inf], [np.inf, -np.inf], [np.nan, np.inf]]
+)
+def test_the_parallel_steps_quick_check_sends_every_non_finite_action_to_the_full_one(
+    bad,
+):
+    """The one-sum check: a non-finite sum goes to the check that names the robot."""
+    par = formation_env.parallel_env(scenario="triangle")
+    par.reset(seed=0)
+    actions = {a: np.zeros(2) for a in par.agents}
+    actions["robot_2"] = np.array(bad)
+    with pytest.raises(ValueError, match="robot_2"):
+        par.step(actions)
+    assert par.core.t[0] == 0
+
+
+def test_finite_actions_whose_sum_overflows_are_taken_as_clipped_ones():
+    huge = {"robot_0": np.array([1e308, 1e308])}
+    par, clipped = (formation_env.parallel_env(scenario="triangle") for _ in range(2))
+    for env, first in ((par, huge["robot_0"]), (clipped, np.ones(2))):
+        env.reset(seed=0)
+        env.step({a: first if a == "robot_0" else np.zeros(2) for a in env.agents})
+    assert np.array_equal(par.core.state(), clipped.core.state())
