@@ -149,9 +149,10 @@ def _trace_samples(active, t, poses, rs, env_out, trace):  # pragma: no cover - 
     """A sample of each traced running environment due one (``t % stride == 0``).
 
     The instant a Python step's trace takes (:mod:`formation_env.trace`): the poses
-    (their first ``P`` columns), the front points, the formation error and the least
-    distance, copied bit for bit. An episode that ended on this step is left to
-    Python, which samples every ending.
+    (the state's columns: 3, or 2 for point robots), the front points, the formation
+    error and the least distance, copied bit for bit. An episode that ended on this
+    step is left to Python, which samples every ending. A full slot takes nothing
+    more (the caller sizes the call so that none fills; no write past the buffers).
     """
     slot, stride, counts, times, pose_buf, front_buf, err_buf, mind_buf = trace
     for b in range(active.shape[0]):
@@ -161,6 +162,8 @@ def _trace_samples(active, t, poses, rs, env_out, trace):  # pragma: no cover - 
         if env_out[b, M_TERMINATED] != 0.0 or env_out[b, M_TRUNCATED] != 0.0:
             continue
         c = counts[k]
+        if c >= times.shape[1]:
+            continue
         times[k, c] = t[b]
         for i in range(poses.shape[1]):
             for j in range(pose_buf.shape[3]):
@@ -231,8 +234,9 @@ class CompiledStepsMixin:
             law: its tuple of arrays and constants.
             max_steps: steps at most (>= 1).
             trace: :func:`trace_buffers` to write the traced environments' samples
-                into (their ``counts`` set to 0 first; the caller sizes
-                ``max_steps`` so that no slot overflows), or ``None``.
+                into, or ``None``. The caller sets their ``counts`` to 0 and sizes
+                ``max_steps`` so that no slot fills (:class:`formation_env.trace.Trace`
+                does both).
 
         Returns:
             ``(steps, result)``: the steps taken and what :meth:`step` returned after
