@@ -175,6 +175,34 @@ def _trace_samples(active, t, poses, rs, env_out, trace):  # pragma: no cover - 
         counts[k] = c + 1
 
 
+def _check_trace(trace: Any, num_envs: int, n: int, pose_dim: int) -> None:
+    """Refuse ``trace`` unless it is :func:`trace_buffers`' for this core.
+
+    The compiled loop writes through the slots without bounds checks: a tuple of
+    other shapes would write outside its buffers.
+    """
+    fix = f"make it with trace_buffers({num_envs}, {n}, {pose_dim}, slots, capacity, stride)"
+    ok = isinstance(trace, tuple) and len(trace) == 8
+    if ok:
+        slot, stride, counts, times, poses, front, error, least = trace
+        arrays = (slot, counts, times, poses, front, error, least)
+        ok = all(isinstance(a, np.ndarray) for a in arrays)
+    if ok:
+        slots, capacity = times.shape if times.ndim == 2 else (-1, -1)
+        ok = (
+            slot.shape == (num_envs,) and slot.dtype == np.int64
+            and counts.shape == (slots,) and times.dtype == np.int64
+            and poses.shape == (slots, capacity, n, pose_dim)
+            and front.shape == (slots, capacity, n, 2)
+            and error.shape == least.shape == (slots, capacity)
+            and int(slot.max(initial=-1)) < slots
+            and int(counts.max(initial=0)) <= capacity
+            and isinstance(stride, (int, np.integer)) and stride >= 1
+        )  # fmt: skip
+    if not ok:
+        raise ValueError(f"trace is not a trace buffer of this core; {fix}")
+
+
 def trace_buffers(
     num_envs: int, n: int, pose_dim: int, slots: int, capacity: int, stride: int
 ) -> tuple:
@@ -191,11 +219,26 @@ def trace_buffers(
     Returns:
         ``(slot, stride, counts, times, poses, front_points, error, min_distance)``;
         ``slot[b] = -1`` for every environment (set the traced ones' slots).
+
+    Raises:
+        ValueError: a size that is not an integer >= 1, or ``pose_dim`` not 2 or 3.
     """
-    slots, capacity = max(1, slots), max(1, capacity)
+    sizes = {"num_envs": num_envs, "n": n, "slots": slots, "capacity": capacity,
+             "stride": stride}  # fmt: skip
+    for name, value in sizes.items():
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, np.integer))
+            or value < 1
+        ):
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if pose_dim not in (2, 3):
+        raise ValueError(
+            f"pose_dim must be 3 (unicycles) or 2 (point robots), got {pose_dim!r}"
+        )
     return (
         np.full(num_envs, -1, np.int64),
-        np.int64(max(1, stride)),
+        np.int64(stride),
         np.zeros(slots, np.int64),
         np.zeros((slots, capacity), np.int64),
         np.zeros((slots, capacity, n, pose_dim)),
@@ -244,7 +287,8 @@ class CompiledStepsMixin:
             step (``LAW_FALLBACK``): then take that step with :meth:`step`.
 
         Raises:
-            ValueError: ``max_steps`` is not an integer >= 1.
+            ValueError: ``max_steps`` is not an integer >= 1, or ``trace`` is not
+                :func:`trace_buffers` of this core's sizes.
             RuntimeError: as :meth:`step` (no reset, every environment finished), or
                 :meth:`compiled_reason` is not ``None``.
             NonFiniteStateError: as :meth:`step`.
@@ -256,6 +300,8 @@ class CompiledStepsMixin:
         reason = self.compiled_reason()
         if reason is not None:
             raise RuntimeError(f"no compiled loop here: {reason}; use step()")
+        if trace is not None:
+            _check_trace(trace, self.num_envs, self.n_agents, self._pose_dim())
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         active = ~self.done
@@ -273,7 +319,9 @@ class CompiledStepsMixin:
             self._loop_actions = np.zeros((self.num_envs, self.n_agents, 2))
         if trace is None:
             if getattr(self, "_no_trace", None) is None:
-                self._no_trace = trace_buffers(self.num_envs, self.n_agents, 1, 1, 1, 1)
+                self._no_trace = trace_buffers(
+                    self.num_envs, self.n_agents, self._pose_dim(), 1, 1, 1
+                )
             trace = self._no_trace
         steps, code, bad = loop(int(max_steps), law, self._loop_env(active, trace))
         if code == BAD_STATE:
@@ -281,6 +329,10 @@ class CompiledStepsMixin:
         if steps == 0:
             return 0, None
         return steps, self._public(self._loop_result(active))
+
+    def _pose_dim(self) -> int:
+        """The state's columns per robot (:meth:`state`): 2 for point robots, else 3."""
+        return 2 if self._point else self.poses.shape[-1]
 
     def _loop_env(self, active: np.ndarray, trace: tuple) -> tuple:
         """The ``env`` tuple of the loop (``E_*`` order)."""

@@ -157,3 +157,47 @@ def test_compiled_step_needs_a_reset_and_a_running_env():
     for bad in (0, -3, 2.5, True):
         with pytest.raises(ValueError, match="max_steps must be an integer >= 1"):
             env.compiled_step(_wave_loop, (0.5, -1), bad)
+
+
+def test_a_trace_of_other_sizes_is_refused_before_anything_changes():
+    """The loop writes through the slots unchecked: only this core's buffers pass."""
+    from formation_env.fused import trace_buffers
+
+    env = formation_env.vector_env(3, autoreset=False, n_agents=3)
+    env.reset(seed=0)
+    before = _state(env)
+    good = trace_buffers(3, 3, 3, 1, 4, 2)
+    bad_slot = list(good)
+    bad_slot[0] = np.array([0, 1, -1])  # slot 1 of a one-slot buffer
+    wrong = [
+        trace_buffers(4, 3, 3, 1, 4, 2),  # another batch
+        trace_buffers(3, 3, 2, 1, 4, 2),  # point robots' poses
+        tuple(bad_slot),
+        good[:7],
+        "trace",
+    ]
+    for trace in wrong:
+        with pytest.raises(ValueError, match="trace_buffers\\(3, 3, 3"):
+            env.compiled_step(_wave_loop, (0.5, -1), 5, trace)
+        for a, b in zip(before, _state(env), strict=True):
+            assert np.array_equal(a, b)
+    good[0][1] = 0
+    steps, _ = env.compiled_step(_wave_loop, (0.5, -1), 5, good)
+    assert steps == 5 and good[2][0] == 2  # samples at t = 2 and 4
+    assert good[3][0, :2].tolist() == [2, 4]
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        ((0, 3, 3, 1, 4, 2), "num_envs"),
+        ((3, 3, 3, 1, 4, 0), "stride"),
+        ((3, 3, 3, 1.5, 4, 2), "slots"),
+        ((3, 3, 4, 1, 4, 2), "pose_dim"),
+    ],
+)
+def test_trace_buffers_refuse_bad_sizes(args, match):
+    from formation_env.fused import trace_buffers
+
+    with pytest.raises(ValueError, match=match):
+        trace_buffers(*args)
