@@ -178,8 +178,8 @@ def _tanh_pool(y, bias, valid, out, column):  # pragma: no cover - compiled
     ``(rows, k, width)`` features are never written back.
 
     Args:
-        y: ``(rows, k, width)`` pre-activations of ``phi``'s last layer (read only
-            where the slot is valid).
+        y: ``(rows, k, width)`` pre-activations of ``phi``'s last layer (finite
+            everywhere; only the valid slots count).
         bias: ``(width,)`` that layer's bias.
         valid: ``(rows, k)`` slot validity (0 or 1).
         out: ``(rows, F)`` feature rows; the mean goes to ``column:column+width``
@@ -191,23 +191,27 @@ def _tanh_pool(y, bias, valid, out, column):  # pragma: no cover - compiled
     # never alias ``y``, and would not vectorise the loops otherwise.
     total = np.empty(width, np.float32)
     peak = np.empty(width, np.float32)
-    h = np.empty(width, np.float32)
+    h = np.empty((k, width), np.float32)
     for r in range(rows):
         count = np.float32(0.0)
         for s in range(k):
             count += valid[r, s]
+            # Every slot's activation, without a branch, so the loop vectorises
+            # (a padding slot's is computed and not used).
+            for j in range(width):
+                h[s, j] = _tanh(y[r, s, j] + bias[j])
         total[:] = 0.0
         peak[:] = -np.inf
         for s in range(k):
+            # np.fmax, not max(): the same value on numbers, and it vectorises
+            # (max() compiled to one scalar compare per element: 3x slower).
             if valid[r, s] > 0.0:
                 for j in range(width):
-                    h[j] = _tanh(y[r, s, j] + bias[j])
-                for j in range(width):
-                    total[j] += h[j]
-                    peak[j] = max(peak[j], h[j])
+                    total[j] += h[s, j]
+                    peak[j] = np.fmax(peak[j], h[s, j])
             else:  # a padding slot counts 0 in the mean and 0 - 4 in the max
                 for j in range(width):
-                    peak[j] = max(peak[j], np.float32(-4.0))
+                    peak[j] = np.fmax(peak[j], np.float32(-4.0))
         scale = max(count, np.float32(1.0))
         for j in range(width):
             out[r, column + j] = total[j] / scale
