@@ -32,6 +32,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from formation_env._entry_points import installed
 from formation_env.task import TaskInfo
 
 __all__ = [
@@ -193,12 +194,12 @@ class BatchController:
 
 def available_controllers() -> dict[str, metadata.EntryPoint]:
     """Installed controllers by name (the ``formation_env.controllers`` group)."""
-    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+    return installed(ENTRY_POINT_GROUP)
 
 
 def available_combinators() -> dict[str, metadata.EntryPoint]:
     """Installed combinators by prefix (the ``formation_env.combinators`` group)."""
-    return {ep.name: ep for ep in metadata.entry_points(group=COMBINATOR_GROUP)}
+    return installed(COMBINATOR_GROUP)
 
 
 class EntryPointError(ImportError):

@@ -33,7 +33,13 @@ from typing import Any
 
 from formation_env.bench.runner import Chunk, Message, run_chunk
 
-__all__ = ["run_processes", "run_ray", "BACKENDS"]
+__all__ = [
+    "run_processes",
+    "run_ray",
+    "BACKENDS",
+    "user_registrations",
+    "register_user",
+]
 
 BACKENDS = ("local", "ray")
 
@@ -117,6 +123,21 @@ def _pickled(items: Any, what: str, names: list[str], code: str) -> bytes | None
         ) from error
 
 
+def user_registrations() -> tuple[bytes | None, bytes | None]:
+    """The metrics and scenarios registered in this process, pickled for a child.
+
+    Raises:
+        ValueError: one of them cannot be pickled (the message names it and the fix).
+    """
+    return _user_metrics(), _user_scenarios()
+
+
+def register_user(metrics: bytes | None, scenarios: bytes | None) -> None:
+    """Register in a child process what :func:`user_registrations` sent."""
+    _register(metrics)
+    _register_scenarios(scenarios)
+
+
 def _register_scenarios(scenarios: bytes | None) -> None:
     """Register in this worker the scenarios of the parent that it lacks."""
     if scenarios is None:
@@ -166,8 +187,7 @@ def _worker_main(
     scenarios: bytes | None = None,
 ) -> None:
     _die_with_parent(parent_pid)
-    _register(metrics)
-    _register_scenarios(scenarios)
+    register_user(metrics, scenarios)
     # Ctrl-C reaches the whole process group; the parent alone decides what happens
     # (it stops the workers), so a worker never dies half-way through a message.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -203,7 +223,7 @@ def run_processes(chunks: Sequence[Chunk], handle: Handler, workers: int) -> Non
 
     if not chunks:
         return
-    metrics, scenarios = _user_metrics(), _user_scenarios()
+    metrics, scenarios = user_registrations()
     context = multiprocessing.get_context("spawn")
     messages = context.Queue()
     queue = list(reversed(chunks))  # pop() takes the next one

@@ -41,16 +41,11 @@ from formation_env.bench.layout import ResultsLayout
 from formation_env.bench.storage import atomic_writer
 
 __all__ = [
-    "write_plots",
-    "build_figures",
-    "controller_styles",
-    "page_names",
-    "PALETTE",
-    "MAX_DISTINCT",
-    "RATE_ROWS_PER_PAGE",
-    "PANELS_PER_PAGE",
+    "write_plots", "build_figures", "figure_specs", "figure_context", "draw_figure",
+    "save_figure", "prepare_plots", "remove_stale_pages", "controller_styles",
+    "page_names", "PALETTE", "MAX_DISTINCT", "RATE_ROWS_PER_PAGE", "PANELS_PER_PAGE",
     "RATIO_TOP",
-]
+]  # fmt: skip
 
 PALETTE = (
     "#0072B2",  # blue          (Okabe-Ito)
@@ -266,8 +261,12 @@ def _min_distance_page(traces, controllers, scenarios, styles) -> Any:
             ratio = trace["min_distance"] / float(trace["d"])
             style = styles[label]
             ax.plot(
-                trace["time_s"], ratio, color=style["color"], ls=style["ls"],
-                label=label, lw=1.0,
+                trace["time_s"],
+                ratio,
+                color=style["color"],
+                ls=style["ls"],
+                label=label,
+                lw=1.0,
             )
             lowest = min(lowest, float(np.nanmin(ratio)))
             highest = max(highest, float(np.nanmax(ratio)))
@@ -453,12 +452,74 @@ def _traces(layout: ResultsLayout, controllers, scenarios) -> tuple[dict, list[i
     return traces, episodes
 
 
-def _paged(stem: str, scenarios, per_page: int, draw) -> dict[str, Any]:
-    pages = _chunks(scenarios, per_page)
+def figure_specs(summary: Mapping[str, Any], out: Path) -> list[tuple[Path, str, Any]]:
+    """What :func:`build_figures` draws, one ``(path, kind, what)`` per figure.
+
+    Each figure can be drawn on its own (:func:`draw_figure`), so several processes
+    can share a run's figures. A trajectory figure is listed whether or not its
+    scenario has traces (it is then not drawn).
+
+    Args:
+        summary: the content of ``summary.json``.
+        out: the run's output folder.
+
+    Returns:
+        ``kind`` is ``"rates"``, ``"min_distance"``, ``"trajectories"`` or
+        ``"time_to_formation"``; ``what`` the page's scenarios, or the scenario.
+    """
+    layout = ResultsLayout(Path(out))
+    scenarios = list(dict.fromkeys(r["scenario"] for r in summary["rows"]))
+    specs: list[tuple[Path, str, Any]] = []
+
+    def paged(kind: str, per_page: int) -> None:
+        pages = _chunks(scenarios, per_page)
+        names = page_names(kind, len(pages))
+        specs.extend(
+            (layout.plots / n, kind, p) for n, p in zip(names, pages, strict=True)
+        )
+
+    paged("rates", RATE_ROWS_PER_PAGE)
+    paged("min_distance", PANELS_PER_PAGE)
+    specs.extend((layout.trajectory_plot(s), "trajectories", s) for s in scenarios)
+    paged("time_to_formation", PANELS_PER_PAGE)
+    return specs
+
+
+def figure_context(
+    summary: Mapping[str, Any], records: Sequence[Mapping[str, Any]], out: Path
+) -> dict[str, Any]:
+    """What every figure of a run reads, loaded once (traces from ``out/traces``)."""
+    layout = ResultsLayout(Path(out))
+    rows = summary["rows"]
+    controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+    wanted = {(r["controller"], r["scenario"]) for r in rows}
+    traces, episodes = _traces(layout, controllers, scenarios)
     return {
-        name: draw(page)
-        for name, page in zip(page_names(stem, len(pages)), pages, strict=True)
+        "rows": rows,
+        "controllers": controllers,
+        "styles": controller_styles(controllers),
+        "records": [r for r in records if (r["controller"], r["scenario"]) in wanted],
+        "trace_arrays": traces,
+        "episodes": episodes,
     }
+
+
+def draw_figure(context: Mapping[str, Any], kind: str, what: Any) -> Any | None:
+    """One figure of :func:`figure_specs` (``None``: a scenario without traces)."""
+    controllers, styles = context["controllers"], context["styles"]
+    traces = context["trace_arrays"]
+    with _matplotlib().rc_context(_FONT):  # font sizes are fixed when text is made
+        if kind == "rates":
+            return _rates_page(context["rows"], controllers, what, styles)
+        if kind == "min_distance":
+            return _min_distance_page(traces, controllers, what, styles)
+        if kind == "trajectories":
+            return _trajectories(traces, controllers, what, context["episodes"])
+        if kind == "time_to_formation":
+            records = context["records"]
+            return _time_to_formation_page(records, controllers, what, styles)
+    raise ValueError(f"unknown figure kind {kind!r}")
 
 
 def build_figures(
@@ -474,44 +535,19 @@ def build_figures(
     Returns:
         ``{path: matplotlib Figure}``, paths inside ``out/plots``, in writing order.
     """
-    matplotlib = _matplotlib()
-    layout = ResultsLayout(Path(out))
-    rows = summary["rows"]
-    controllers = list(dict.fromkeys(r["controller"] for r in rows))
-    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
-    styles = controller_styles(controllers)
-    wanted = {(r["controller"], r["scenario"]) for r in rows}
-    records = [r for r in records if (r["controller"], r["scenario"]) in wanted]
-    traces, traced_episodes = _traces(layout, controllers, scenarios)
+    context = figure_context(summary, records, out)
     figures = {}
-    with matplotlib.rc_context(_FONT):  # font sizes are fixed when text is made
-        pages = _paged(
-            "rates",
-            scenarios,
-            RATE_ROWS_PER_PAGE,
-            lambda page: _rates_page(rows, controllers, page, styles),
-        )
-        pages |= _paged(
-            "min_distance",
-            scenarios,
-            PANELS_PER_PAGE,
-            lambda page: _min_distance_page(traces, controllers, page, styles),
-        )
-        for name, fig in pages.items():
-            figures[layout.plots / name] = fig
-        for scenario in scenarios:
-            fig = _trajectories(traces, controllers, scenario, traced_episodes)
-            if fig is not None:
-                figures[layout.trajectory_plot(scenario)] = fig
-        pages = _paged(
-            "time_to_formation",
-            scenarios,
-            PANELS_PER_PAGE,
-            lambda page: _time_to_formation_page(records, controllers, page, styles),
-        )
-        for name, fig in pages.items():
-            figures[layout.plots / name] = fig
+    for path, kind, what in figure_specs(summary, out):
+        fig = draw_figure(context, kind, what)
+        if fig is not None:
+            figures[path] = fig
     return figures
+
+
+def save_figure(fig: Any, path: Path) -> None:
+    """Write ``fig`` as ``path`` (PNG, atomically), in the run's font sizes."""
+    with _matplotlib().rc_context(_FONT):
+        _save(fig, path)
 
 
 def _stale_pages(plots: Path, keep: set[Path]) -> list[Path]:
@@ -540,13 +576,22 @@ def write_plots(
         The paths written (pages of an earlier plot that this one does not have are
         removed, so the folder shows one figure set).
     """
-    matplotlib = _matplotlib()
-    layout = ResultsLayout(Path(out))
-    (layout.plots / "trajectories").mkdir(parents=True, exist_ok=True)
-    with matplotlib.rc_context(_FONT):
-        figures = build_figures(summary, records, out)
-        for path, fig in figures.items():
-            _save(fig, path)
-    for path in _stale_pages(layout.plots, set(figures)):
-        path.unlink()
+    prepare_plots(out)
+    figures = build_figures(summary, records, out)
+    for path, fig in figures.items():
+        save_figure(fig, path)
+    remove_stale_pages(out, list(figures))
     return list(figures)
+
+
+def prepare_plots(out: Path) -> None:
+    """Make ``out/plots`` and its ``trajectories`` folder (matplotlib must import)."""
+    _matplotlib()
+    (ResultsLayout(Path(out)).plots / "trajectories").mkdir(parents=True, exist_ok=True)
+
+
+def remove_stale_pages(out: Path, written: Sequence[Path]) -> None:
+    """Remove pages of an earlier, differently paged figure, so one set shows."""
+    plots = ResultsLayout(Path(out)).plots
+    for path in _stale_pages(plots, set(written)):
+        path.unlink()

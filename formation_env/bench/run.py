@@ -12,6 +12,7 @@ result of an uninterrupted run. The rows and chunks are planned by
 from __future__ import annotations
 
 import os
+import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -22,9 +23,9 @@ import numpy as np
 
 from formation_env.bench.aggregate import markdown_table, summary_row
 from formation_env.bench.config import BenchConfig
+from formation_env.bench.finish import write_outputs
 from formation_env.bench.layout import ResultsLayout
 from formation_env.bench.plan import Row, plan, probe
-from formation_env.bench.report import write_report
 from formation_env.bench.resume import judge, open_folder, os_error, prepare
 from formation_env.bench.runner import Chunk
 from formation_env.bench.storage import (
@@ -267,15 +268,12 @@ def _run_locked(
     summary = _summarise(config, rows, records)
     atomic_write_json(layout.summary_json, summary)
     atomic_write_text(layout.summary_md, markdown_table(summary["rows"]))
-    figures: list[Path] = []
-    if options.plots:
-        from formation_env.bench.plots import write_plots
-
-        try:
-            figures = write_plots(summary, records, layout.root)
-        except Exception as error:  # noqa: BLE001 - the results are written already
-            options.warn(f"no plots: {type(error).__name__}: {error}")
-    figures += write_report(summary, records, layout.root, options.plots, options.warn)
+    if options.progress:
+        print("formation-bench: writing the report and figures", file=sys.stderr)
+    workers = min(options.settings["workers"], os.cpu_count() or 1)
+    figures = write_outputs(
+        summary, records, layout.root, options.plots, options.warn, workers
+    )
     wall = time.perf_counter() - options.started
     run_info.update(
         status="finished",
@@ -312,6 +310,8 @@ def _summarise(config: BenchConfig, rows: dict, records: list[dict]) -> dict[str
                 )
             )
     return {"rows": out_rows}
+
+
 def _cpu_seconds() -> float | None:
     """CPU time of this process and its finished workers [s] (user + system).
 
@@ -327,5 +327,3 @@ def _cpu_seconds() -> float | None:
         usage = resource.getrusage(who)
         total += usage.ru_utime + usage.ru_stime
     return total
-
-

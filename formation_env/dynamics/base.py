@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from formation_env._entry_points import installed
 from formation_env.dynamics.params import Params
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -174,7 +175,7 @@ def is_builtin(model: Dynamics | type[Dynamics]) -> bool:
 
 def _installed() -> dict[str, metadata.EntryPoint]:
     """The installed entry points of :data:`ENTRY_POINT_GROUP`, by name."""
-    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+    return installed(ENTRY_POINT_GROUP)
 
 
 def registered_dynamics() -> dict[str, type[Dynamics]]:
