@@ -495,11 +495,13 @@ def figure_context(
     scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
     wanted = {(r["controller"], r["scenario"]) for r in rows}
     traces, episodes = _traces(layout, controllers, scenarios)
+    # By episode, not as workers finished them: the time-to-formation jitter follows it.
+    mine = [r for r in records if (r["controller"], r["scenario"]) in wanted]
     return {
         "rows": rows,
         "controllers": controllers,
         "styles": controller_styles(controllers),
-        "records": [r for r in records if (r["controller"], r["scenario"]) in wanted],
+        "records": sorted(mine, key=lambda r: r["episode"]),
         "trace_arrays": traces,
         "episodes": episodes,
     }

@@ -296,3 +296,25 @@ def test_a_smaller_rerun_removes_the_pages_it_does_not_write(tmp_path):
         "rates_mine.png"
     }
     assert "rates.png" in {p.name for p in written}
+
+
+def test_figures_do_not_depend_on_the_order_of_the_records(run, tmp_path):
+    # Workers finish episodes in any order, so episodes.jsonl's lines come in any
+    # order; the time-to-formation jitter must follow the episode, not the line.
+    import io
+
+    from formation_env.bench.plots import draw_figure, figure_context, figure_specs
+
+    summary, records, out = run
+    shuffled = list(records)
+    np.random.default_rng(1).shuffle(shuffled)
+    pages = [s for s in figure_specs(summary, out) if s[1] == "time_to_formation"]
+    images = []
+    for order in (records, shuffled):
+        context = figure_context(summary, order, out)
+        data = io.BytesIO()
+        draw_figure(context, "time_to_formation", pages[0][2]).savefig(
+            data, format="png"
+        )
+        images.append(data.getvalue())
+    assert images[0] == images[1]
