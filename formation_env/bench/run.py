@@ -269,7 +269,8 @@ def _run_locked(
     atomic_write_json(layout.summary_json, summary)
     atomic_write_text(layout.summary_md, markdown_table(summary["rows"]))
     if options.progress:
-        print("formation-bench: writing the report and figures", file=sys.stderr)
+        what = "the report and figures" if options.plots else "the report"
+        print(f"formation-bench: writing {what}", file=sys.stderr)
     workers = min(options.settings["workers"], os.cpu_count() or 1)
     figures = write_outputs(
         summary, records, layout.root, options.plots, options.warn, workers
