@@ -39,6 +39,7 @@ __all__ = [
     "BACKENDS",
     "user_registrations",
     "register_user",
+    "single_threaded_children",
 ]
 
 BACKENDS = ("local", "ray")
@@ -51,7 +52,8 @@ _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 @contextlib.contextmanager
-def _single_threaded_children() -> Iterator[None]:
+def single_threaded_children() -> Iterator[None]:
+    """Processes started in this block get one thread per native pool (unless set)."""
     saved = {key: os.environ.get(key) for key in _THREAD_VARS}
     for key in _THREAD_VARS:
         os.environ.setdefault(key, "1")
@@ -238,7 +240,7 @@ def run_processes(chunks: Sequence[Chunk], handle: Handler, workers: int) -> Non
 
     def start(slot: dict[str, Any]) -> None:
         slot["tasks"] = context.Queue()
-        with _single_threaded_children():
+        with single_threaded_children():
             slot["process"] = context.Process(
                 target=_worker_main,
                 args=(slot["tasks"], messages, os.getpid(), metrics, scenarios),

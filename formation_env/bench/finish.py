@@ -48,9 +48,14 @@ def write_outputs(
 
     Returns:
         The figures written.
+
+    Raises:
+        ValueError: ``workers`` is not an integer >= 1.
     """
     from formation_env.bench.report import write_report
 
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     if plots and workers > 1:
         from formation_env.bench.backends import user_registrations
 
@@ -88,6 +93,7 @@ def _in_pool(
     """:func:`write_outputs` with the report and each figure a task of a pool."""
     from concurrent.futures import ProcessPoolExecutor
 
+    from formation_env.bench.backends import single_threaded_children
     from formation_env.bench.plots import figure_specs, remove_stale_pages
 
     specs = figure_specs(summary, root)
@@ -98,8 +104,11 @@ def _in_pool(
         initargs=(dict(summary), list(records), Path(root), *registrations),
     )
     try:
-        report = pool.submit(_report)  # the longest task first
-        futures = [pool.submit(_figure, i) for i in range(len(specs))]
+        # The processes start on these submits: one BLAS thread each, as the
+        # episode workers (a pool of one process per core would oversubscribe).
+        with single_threaded_children():
+            report = pool.submit(_report)  # the longest task first
+            futures = [pool.submit(_figure, i) for i in range(len(specs))]
         written, failure = [], None
         for (path, _, _), future in zip(specs, futures, strict=True):
             try:

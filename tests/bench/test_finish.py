@@ -84,3 +84,10 @@ def test_without_matplotlib_the_pool_is_not_started_and_the_report_is_written(
     )
     assert figures == [] and any("no plots" in s for s in said)
     assert (tmp_path / "marl_eval.json").is_file()
+
+
+@pytest.mark.parametrize("workers", [0, 1.5, True])
+def test_a_bad_worker_count_is_refused_before_anything_is_written(tmp_path, workers):
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        write_outputs({"rows": []}, [], tmp_path, True, pytest.fail, workers)
+    assert list(tmp_path.iterdir()) == []
